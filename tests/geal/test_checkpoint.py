@@ -1,0 +1,73 @@
+"""geal.checkpoint: atomic checkpoints that restore model, optimizer, scheduler and RNGs."""
+import os
+import random
+
+import numpy as np
+import pytest
+import torch
+
+from geal import checkpoint
+
+
+def small_training_state():
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 1))
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2, weight_decay=1e-3)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=1, gamma=0.5)
+    for _ in range(3):
+        optimizer.zero_grad()
+        model(torch.rand(5, 4)).pow(2).mean().backward()
+        optimizer.step()
+        scheduler.step()
+    return model, optimizer, scheduler
+
+
+def test_round_trip_restores_everything(tmp_path):
+    model, optimizer, scheduler = small_training_state()
+    path = tmp_path / "last.pt"
+    random.seed(1), np.random.seed(2), torch.manual_seed(3)
+    checkpoint.save_checkpoint(path, model=model, run_config={"seed": 0}, stage=2, epoch=3, step=1,
+                               optimizer=optimizer, scheduler=scheduler, best_metric=0.25, best_epoch=2,
+                               extra={"history": {"epochs": [{"epoch": 1}]}})
+    expected = (random.random(), np.random.rand(), torch.rand(1))
+    assert sorted(os.listdir(tmp_path)) == ["last.pt"]  # the temp file was renamed into place
+
+    state = checkpoint.load_checkpoint(path)
+    assert (state["stage"], state["epoch"], state["step"], state["best_metric"]) == (2, 3, 1, 0.25)
+    assert state["extra"]["history"]["epochs"] == [{"epoch": 1}]
+    checkpoint.set_rng_state(state["rng"])
+    assert (random.random(), np.random.rand()) == expected[:2]
+    assert torch.equal(torch.rand(1), expected[2])
+
+    fresh, fresh_optimizer, fresh_scheduler = small_training_state()
+    with torch.no_grad():
+        for p in fresh.parameters():
+            p.zero_()
+    checkpoint.load_model_state(fresh, state, str(path))
+    fresh_optimizer.load_state_dict(state["optimizer"])
+    fresh_scheduler.load_state_dict(state["scheduler"])
+    for a, b in zip(model.state_dict().values(), fresh.state_dict().values()):
+        assert torch.equal(a, b)
+    assert fresh_scheduler.get_last_lr() == scheduler.get_last_lr()
+
+
+def test_unreadable_and_foreign_files_raise_clear_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="--resume: no such checkpoint"):
+        checkpoint.load_checkpoint(tmp_path / "absent.pt", "--resume")
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ValueError, match="cannot read .* as a geal checkpoint"):
+        checkpoint.load_checkpoint(broken)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(2)}, foreign)
+    with pytest.raises(ValueError, match="is not a geal checkpoint"):
+        checkpoint.load_checkpoint(foreign)
+
+
+def test_weights_of_another_architecture_are_refused(tmp_path):
+    model, optimizer, scheduler = small_training_state()
+    path = tmp_path / "a.pt"
+    checkpoint.save_checkpoint(path, model=model, run_config={}, stage=1, epoch=1)
+    other = torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.ReLU(), torch.nn.Linear(16, 1))
+    with pytest.raises(ValueError, match="another configuration.*shape mismatch"):
+        checkpoint.load_model_state(other, checkpoint.load_checkpoint(path), str(path))
