@@ -1,0 +1,92 @@
+"""Atomic file writing and the checks every reader applies to a point cloud."""
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "w", durable: bool = False, **open_kwargs):
+    """Open a temporary file next to ``path``; on success it replaces ``path`` in one step.
+
+    A crash or kill halfway leaves either the old file or none, never a truncated one (readers would
+    otherwise fail later with confusing errors).
+
+    Args:
+        path: destination file; its folder is created if missing.
+        mode: "w" (text) or "wb" (binary).
+        durable: also fsync before the rename (survives power loss; costs milliseconds per file,
+            too slow for thousands of PIAD files).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode, **open_kwargs) as handle:
+            yield handle
+            if durable:
+                handle.flush()
+                os.fsync(handle.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp_name)
+        raise
+
+
+def check_cloud(points, where: str, min_points: int = 2) -> np.ndarray:
+    """Validate a point cloud and return it as float32 [N, 3].
+
+    Args:
+        points: array-like [N, 3].
+        where: what to name in error messages (a file, a shape id, an argument).
+        min_points: clouds with fewer points are rejected (one point cannot be normalised).
+
+    Raises:
+        ValueError: wrong shape, too few points, or non-finite coordinates (with the first bad row).
+    """
+    array = np.asarray(points, dtype=np.float32)
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise ValueError(f"{where}: points must have shape [N, 3], got {list(array.shape)}")
+    if array.shape[0] < min_points:
+        raise ValueError(f"{where}: a cloud needs at least {min_points} points, got {array.shape[0]}")
+    finite = np.isfinite(array).all(axis=1)
+    if not finite.all():
+        row = int(np.flatnonzero(~finite)[0])
+        raise ValueError(f"{where}: non-finite coordinate (NaN or inf) in point {row}")
+    return array
+
+
+def check_scores(scores, num_points: int, where: str, width=None) -> np.ndarray:
+    """Validate per-point scores (shape [N] or [N, width], finite, within [0, 1]) as float32."""
+    array = np.asarray(scores, dtype=np.float32)
+    expected = (num_points,) if width is None else (num_points, width)
+    if array.shape != expected:
+        raise ValueError(f"{where}: scores must have shape {list(expected)}, got {list(array.shape)}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{where}: scores contain NaN or inf")
+    if array.size and (array.min() < 0.0 or array.max() > 1.0):
+        raise ValueError(f"{where}: scores must lie in [0, 1], got range "
+                         f"[{array.min():.3g}, {array.max():.3g}]")
+    return array
+
+
+def normalize_to_unit_sphere(points: np.ndarray) -> np.ndarray:
+    """Subtract the centroid and divide by the largest norm: the cloud fits the unit sphere.
+
+    Args:
+        points: float array [N, 3].
+
+    Returns:
+        float32 [N, 3] with max norm 1.
+
+    Raises:
+        ValueError: all points coincide (nothing to scale).
+    """
+    centred = points - points.mean(axis=0, keepdims=True)
+    radius = float(np.linalg.norm(centred, axis=1).max())
+    if not radius > 0.0:
+        raise ValueError("cannot normalise a cloud whose points all coincide")
+    return (centred / radius).astype(np.float32)

@@ -1,0 +1,126 @@
+"""LASO's real file format (Li et al., CVPR 2024), read and written.
+
+A LASO folder holds, per split in train/val/test:
+
+    anno_{split}.pkl     list of {"shape_id": str, "class": str, "affordance": str,
+                                  "mask": float32 [N]}        one entry per object-affordance pair
+    objects_{split}.pkl  dict shape_id -> float32 [N, 3]       the clouds (N = 2048 in the release)
+
+plus one ``Affordance-Question.csv`` (see :mod:`geal.data.questions`). Corrupted copies written by
+``geal corrupt`` use the same files for one split, with any N per object.
+"""
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from geal.data.constants import canonical_affordance, canonical_class, check_split
+from geal.data.fileio import atomic_write, check_cloud, check_scores
+
+
+def annotation_path(root, split: str) -> Path:
+    return Path(root) / f"anno_{check_split(split)}.pkl"
+
+
+def objects_path(root, split: str) -> Path:
+    return Path(root) / f"objects_{check_split(split)}.pkl"
+
+
+def is_laso_folder(root) -> bool:
+    """True when ``root`` holds at least one LASO split (an ``anno_*.pkl`` file)."""
+    return any(annotation_path(root, split).is_file() for split in ("train", "val", "test"))
+
+
+def _load_pickle(path: Path):
+    if not path.is_file():
+        raise FileNotFoundError(f"LASO file not found: {path}")
+    try:
+        with open(path, "rb") as handle:
+            return pickle.load(handle)
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as error:
+        raise ValueError(f"{path}: not a readable pickle ({error})") from None
+
+
+def read_laso_split(root, split: str):
+    """Read one LASO split.
+
+    Args:
+        root: the LASO folder.
+        split: train, val or test.
+
+    Returns:
+        (annotations, objects): annotations is a list of dicts with keys shape_id (str),
+        object_class and affordance (canonical names), mask (float32 [N]); objects is a dict
+        shape_id -> float32 [N, 3] (coordinates as stored, not normalised).
+
+    Raises:
+        FileNotFoundError: a file of the split is missing.
+        ValueError: malformed content; the message names the file and entry index.
+    """
+    anno_file, objects_file = annotation_path(root, split), objects_path(root, split)
+    raw_objects = _load_pickle(objects_file)
+    if not isinstance(raw_objects, dict):
+        raise ValueError(f"{objects_file}: expected a dict shape_id -> [N, 3] array, "
+                         f"got {type(raw_objects).__name__}")
+    objects = {}
+    for shape_id, points in raw_objects.items():
+        objects[str(shape_id)] = check_cloud(points, f"{objects_file}: shape {shape_id!r}")
+
+    raw_annotations = _load_pickle(anno_file)
+    if not isinstance(raw_annotations, (list, tuple)):
+        raise ValueError(f"{anno_file}: expected a list of annotation dicts, got {type(raw_annotations).__name__}")
+    annotations = []
+    for index, entry in enumerate(raw_annotations):
+        where = f"{anno_file}: entry {index}"
+        if not isinstance(entry, dict):
+            raise ValueError(f"{where}: expected a dict, got {type(entry).__name__}")
+        missing = [key for key in ("shape_id", "class", "affordance", "mask") if key not in entry]
+        if missing:
+            raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
+        shape_id = str(entry["shape_id"])
+        if shape_id not in objects:
+            raise ValueError(f"{where}: shape_id {shape_id!r} is not in {objects_file}")
+        try:
+            object_class = canonical_class(entry["class"])
+            affordance = canonical_affordance(entry["affordance"])
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from None
+        mask = check_scores(np.asarray(entry["mask"]).reshape(-1), len(objects[shape_id]), where)
+        annotations.append({"shape_id": shape_id, "object_class": object_class,
+                            "affordance": affordance, "mask": mask})
+    return annotations, objects
+
+
+def write_laso_split(root, split: str, annotations, objects) -> Path:
+    """Write one LASO split (both pickles, atomically). Clouds may have any point count.
+
+    Args:
+        root: destination folder (created if missing).
+        split: train, val or test.
+        annotations: iterable of dicts with shape_id, object_class (or class), affordance,
+            mask float [N] in [0, 1].
+        objects: dict shape_id -> float [N, 3].
+
+    Returns:
+        The folder written to.
+    """
+    root = Path(root)
+    anno_file = annotation_path(root, split)
+    stored_objects = {}
+    for shape_id, points in objects.items():
+        stored_objects[str(shape_id)] = check_cloud(points, f"objects[{shape_id!r}]")
+    stored = []
+    for index, entry in enumerate(annotations):
+        shape_id = str(entry["shape_id"])
+        if shape_id not in stored_objects:
+            raise ValueError(f"annotations[{index}]: shape_id {shape_id!r} has no cloud in objects")
+        object_class = canonical_class(entry.get("object_class", entry.get("class")))
+        mask = check_scores(np.asarray(entry["mask"]).reshape(-1), len(stored_objects[shape_id]),
+                            f"annotations[{index}] ({shape_id})")
+        stored.append({"shape_id": shape_id, "class": object_class,
+                       "affordance": canonical_affordance(entry["affordance"]), "mask": mask})
+    with atomic_write(objects_path(root, split), "wb") as handle:
+        pickle.dump(stored_objects, handle, protocol=pickle.HIGHEST_PROTOCOL)
+    with atomic_write(anno_file, "wb") as handle:
+        pickle.dump(stored, handle, protocol=pickle.HIGHEST_PROTOCOL)
+    return root

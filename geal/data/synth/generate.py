@@ -1,0 +1,154 @@
+"""geal-synth: build objects, label them, assign splits, write them in LASO or PIAD format.
+
+Object ``i`` of a dataset with seed ``S`` is class ``SYNTH_CLASSES[i % C]``, instance
+``j = i // C`` of that class, built from ``numpy.random.default_rng([S, i])``: the same seed gives
+the same objects, and a larger dataset begins with the objects of a smaller one.
+
+Splits, by object instance: instance j goes to ``SPLIT_CYCLE[j % 10]`` (7 train : 1 val : 2 test;
+the first instances of a class go to train, test, val so that even a tiny dataset has all three).
+The unseen settings filter these (geal.data.splits): LASO-style held-out pairs, PIAD-style
+held-out classes.
+"""
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from geal.data.constants import (LASO_UNSEEN_PAIRS, PIAD_AFFORDANCES, PIAD_UNSEEN_CLASSES,
+                                 POINTS_PER_OBJECT, SPLITS)
+from geal.data.fileio import atomic_write
+from geal.data.laso import write_laso_split
+from geal.data.piad import piad_file_path, write_piad_file
+from geal.data.questions import QUESTION_CSV, template_questions, write_question_csv
+from geal.data.splits import piad_keeps
+from geal.data.synth.labels import AFFORDANCE_PARTS, SIGMA_FRACTION, SIGMA_OVERRIDES, soft_scores
+from geal.data.synth.parts import sample_parts
+from geal.data.synth.shapes import BUILDERS
+
+SYNTH_CLASSES = tuple(BUILDERS)
+SPLIT_CYCLE = ("train", "test", "val", "train", "train", "train", "test", "train", "train", "train")
+FORMATS = ("laso", "piad")
+MANIFEST = "geal_synth.json"
+
+
+def synth_pairs() -> list:
+    """All (object_class, affordance) pairs of geal-synth."""
+    return [(cls, aff) for cls, table in AFFORDANCE_PARTS.items() for aff in table]
+
+
+def object_split(index: int) -> str:
+    """The seen split (train/val/test) of object ``index``."""
+    return SPLIT_CYCLE[(index // len(SYNTH_CLASSES)) % len(SPLIT_CYCLE)]
+
+
+def make_object(index: int, seed: int = 0, num_points: int = POINTS_PER_OBJECT) -> dict:
+    """Build, sample and label object ``index`` of the dataset with ``seed``.
+
+    Returns:
+        dict with shape_id, object_class, split, points float32 [num_points, 3] (metres, y up),
+        normals float32 [num_points, 3], masks {affordance: float32 [num_points]}, part_names list,
+        point_part int [num_points].
+    """
+    if index < 0:
+        raise ValueError(f"index must be >= 0, got {index}")
+    object_class = SYNTH_CLASSES[index % len(SYNTH_CLASSES)]
+    instance = index // len(SYNTH_CLASSES)
+    rng = np.random.default_rng([int(seed), int(index)])
+    builder = BUILDERS[object_class](rng)
+    points, normals, part_names, point_part = sample_parts(builder, num_points, rng)
+    masks = {affordance: soft_scores(points, normals, part_names, point_part, parts,
+                                     SIGMA_OVERRIDES.get((object_class, affordance), SIGMA_FRACTION))
+             for affordance, parts in AFFORDANCE_PARTS[object_class].items()}
+    return {"shape_id": f"synth_{object_class}_{instance:05d}", "object_class": object_class,
+            "split": object_split(index), "points": points, "normals": normals, "masks": masks,
+            "part_names": part_names, "point_part": point_part}
+
+
+def _piad_record(obj: dict) -> dict:
+    scores = np.zeros((len(obj["points"]), len(PIAD_AFFORDANCES)), dtype=np.float32)
+    for affordance, mask in obj["masks"].items():
+        scores[:, PIAD_AFFORDANCES.index(affordance)] = mask
+    return {"shape_id": obj["shape_id"], "object_class": obj["object_class"],
+            "points": obj["points"], "scores": scores}
+
+
+def _write_piad(out_dir: Path, objects: dict, progress: bool) -> None:
+    """Seen/ gets every object; Unseen/ the same files minus the held-out classes in train/val and
+    only them in test. Files are numbered per class in object order, so an Unseen/ file is exactly
+    its Seen/ twin: it is hard-linked (copied where links fail) instead of formatted twice."""
+    total = sum(len(objs) for objs in objects.values())
+    with tqdm(total=total, desc="writing PIAD files", unit="file", disable=not progress) as bar:
+        for split in SPLITS:
+            counters = {}
+            for obj in objects[split]:
+                object_class = obj["object_class"]
+                counters[object_class] = counters.get(object_class, 0) + 1
+                seen_path = piad_file_path(out_dir, split, object_class, counters[object_class], "seen")
+                record = _piad_record(obj)
+                write_piad_file(seen_path, record["shape_id"], object_class, record["points"], record["scores"])
+                if piad_keeps(object_class, split, "unseen"):
+                    _link_or_copy(seen_path, piad_file_path(out_dir, split, object_class,
+                                                            counters[object_class], "unseen"))
+                bar.update(1)
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temporary = target.with_name(f".{target.name}.link")
+    if temporary.exists():
+        temporary.unlink()
+    try:
+        os.link(source, temporary)
+    except OSError:
+        shutil.copyfile(source, temporary)
+    os.replace(temporary, target)
+
+
+def generate(out_dir, num_objects: int, seed: int = 0, fmt: str = "laso", progress: bool = True) -> Path:
+    """Write geal-synth to ``out_dir`` in LASO or PIAD format (readable by geal.data.open_dataset).
+
+    Args:
+        out_dir: destination folder (created; files of a previous run are replaced).
+        num_objects: number of objects (>= 1); split by instance into train/val/test.
+        seed: everything is a function of (seed, object index).
+        fmt: "laso" (anno_/objects_ pickles + Affordance-Question.csv) or "piad" (Seen/ and Unseen/
+            folders of point files + the question CSV).
+        progress: show tqdm bars.
+
+    Returns:
+        ``out_dir`` as a Path.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"fmt must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if int(num_objects) < 1:
+        raise ValueError(f"num_objects must be >= 1, got {num_objects}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    objects = {split: [] for split in SPLITS}
+    for index in tqdm(range(int(num_objects)), desc="geal-synth objects", unit="obj", disable=not progress):
+        obj = make_object(index, seed)
+        objects[obj["split"]].append(obj)
+
+    counts = {split: {"objects": len(objs), "samples": sum(len(o["masks"]) for o in objs)}
+              for split, objs in objects.items()}
+    if fmt == "laso":
+        for split in tqdm(SPLITS, desc="writing LASO pickles", disable=not progress):
+            annotations = [{"shape_id": o["shape_id"], "object_class": o["object_class"],
+                            "affordance": affordance, "mask": mask}
+                           for o in objects[split] for affordance, mask in o["masks"].items()]
+            write_laso_split(out_dir, split, annotations, {o["shape_id"]: o["points"] for o in objects[split]})
+    else:
+        _write_piad(out_dir, objects, progress)
+    write_question_csv(out_dir / QUESTION_CSV, {pair: template_questions(*pair) for pair in synth_pairs()})
+    manifest = {"dataset": "geal-synth", "format": fmt, "seed": int(seed), "num_objects": int(num_objects),
+                "points_per_object": POINTS_PER_OBJECT, "classes": list(SYNTH_CLASSES),
+                "pairs": [list(pair) for pair in synth_pairs()], "splits": counts,
+                "laso_unseen_pairs_present": sorted([list(p) for p in LASO_UNSEEN_PAIRS
+                                                     if p in set(synth_pairs())]),
+                "piad_unseen_classes_present": [c for c in PIAD_UNSEEN_CLASSES if c in SYNTH_CLASSES]}
+    with atomic_write(out_dir / MANIFEST, "w", encoding="utf-8") as handle:
+        json.dump(manifest, handle, indent=2)
+    return out_dir
