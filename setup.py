@@ -29,7 +29,7 @@ def simd_flags():
     if os.environ.get("GEAL_SPLAT_PORTABLE", "0") == "1":
         return []
     if platform.machine() in ("x86_64", "AMD64", "aarch64", "arm64"):
-        return ["-march=native"]
+        return ["-march=native", "-DGEAL_SPLAT_MARCH_NATIVE=1"]
     return []
 
 
@@ -42,7 +42,7 @@ extension = CppExtension(
     name="geal_splat._C",
     sources=sources,
     include_dirs=[os.path.join(HERE, "csrc")],
-    extra_compile_args={"cxx": ["-O3", "-std=c++17", "-fvisibility=hidden"] + omp_compile + simd_flags()},
+    extra_compile_args={"cxx": ["-O3", "-std=c++20", "-fvisibility=hidden"] + omp_compile + simd_flags()},
     extra_link_args=omp_link,
 )
 

@@ -1,10 +1,55 @@
-// geal_splat: operator schemas (one TORCH_LIBRARY block) and the pybind11 module for the
-// non-tensor API. The rasterizer ops are added here by the kernel work.
+// geal_splat: the operator schemas (the one TORCH_LIBRARY block; CPU kernels are registered next
+// to their drivers in projection.cpp, intersect.cpp and rasterize.cpp) and the pybind11 module for
+// the non-tensor API (build_info).
 #include <torch/extension.h>
+#include <torch/library.h>
 
 #include <string>
 
+TORCH_LIBRARY(geal_splat, m) {
+  // EWA projection (SPEC §2). Shapes: see csrc/projection.h.
+  m.def(
+      "projection_ewa(Tensor means, Tensor? quats, Tensor? scales, Tensor? covars, Tensor viewmats, Tensor Ks, "
+      "int width, int height, float eps2d, float near_plane, float far_plane) "
+      "-> (Tensor means2d, Tensor conics, Tensor depths, Tensor radii)");
+  m.def(
+      "projection_ewa_backward(Tensor means, Tensor? quats, Tensor? scales, Tensor? covars, Tensor viewmats, "
+      "Tensor Ks, int width, int height, float eps2d, float near_plane, float far_plane, Tensor v_means2d, "
+      "Tensor v_conics, Tensor v_depths) -> (Tensor v_means, Tensor v_quats, Tensor v_scales, Tensor v_covars)");
+  // Tile binning, sorted by (image, tile, depth, index). Shapes: see csrc/intersect.h.
+  m.def(
+      "intersect_tiles(Tensor means2d, Tensor conics, Tensor opacities, Tensor depths, Tensor radii, int width, "
+      "int height, int tile_size) -> (Tensor tile_offsets, Tensor flat_ids)");
+  // Front-to-back compositing of any number of channels. Shapes: see csrc/rasterize.h.
+  m.def(
+      "rasterize_to_pixels(Tensor means2d, Tensor conics, Tensor colors, Tensor opacities, Tensor? backgrounds, "
+      "Tensor tile_offsets, Tensor flat_ids, int width, int height, int tile_size, int topk) "
+      "-> (Tensor render_colors, Tensor render_alphas, Tensor topk_ids, Tensor topk_weights)");
+  m.def(
+      "rasterize_to_pixels_backward(Tensor means2d, Tensor conics, Tensor colors, Tensor opacities, "
+      "Tensor? backgrounds, Tensor tile_offsets, Tensor flat_ids, int width, int height, int tile_size, "
+      "Tensor v_render_colors, Tensor v_render_alphas) "
+      "-> (Tensor v_means2d, Tensor v_conics, Tensor v_colors, Tensor v_opacities, Tensor v_backgrounds)");
+}
+
 namespace geal_splat {
+
+// The widest vector unit this binary was compiled for.
+std::string simd_level() {
+#if defined(__AVX512F__)
+  return "AVX512";
+#elif defined(__AVX2__)
+  return "AVX2";
+#elif defined(__AVX__)
+  return "AVX";
+#elif defined(__SSE4_2__)
+  return "SSE4.2";
+#elif defined(__ARM_NEON)
+  return "NEON";
+#else
+  return "scalar";
+#endif
+}
 
 // Describes how this binary was built: what a user quotes in a bug report.
 pybind11::dict build_info() {
@@ -16,12 +61,24 @@ pybind11::dict build_info() {
 #else
   info["compiler"] = std::string("unknown");
 #endif
+  std::string flags;
+#if defined(__OPTIMIZE__)
+  flags += "-O3";
+#endif
+#if defined(GEAL_SPLAT_MARCH_NATIVE)
+  flags += " -march=native";
+#endif
 #if defined(_OPENMP)
+  flags += " -fopenmp";
   info["openmp"] = true;
+  info["openmp_version"] = int(_OPENMP);
 #else
   info["openmp"] = false;
 #endif
+  info["flags"] = flags;
+  info["simd"] = simd_level();
   info["num_threads"] = at::get_num_threads();
+  info["parallel_backend"] = at::get_parallel_info();
   return info;
 }
 

@@ -1,0 +1,126 @@
+// Tile intersection (binning): which Gaussians can touch which tile, sorted by
+// (image, tile, depth, index). Torch-free; the caller allocates between the two passes because the
+// number of intersections is data dependent.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <numeric>
+#include <vector>
+
+#include "cpu/constants.h"
+
+namespace geal_splat {
+namespace cpu {
+
+// I images, N Gaussians per image; image i reads opacity row i / (I / J) of opacities [J, N].
+template <typename T>
+struct IntersectArgs {
+  int64_t I = 0, N = 0, J = 1;
+  const T* means2d = nullptr;    // [I, N, 2]
+  const T* conics = nullptr;     // [I, N, 3]
+  const T* opacities = nullptr;  // [J, N]
+  const T* depths = nullptr;     // [I, N]
+  const int32_t* radii = nullptr;  // [I, N]; 0 = culled by the projection
+  int64_t width = 0, height = 0, tile_size = 16;
+  int64_t tiles_x() const { return (width + tile_size - 1) / tile_size; }
+  int64_t tiles_y() const { return (height + tile_size - 1) / tile_size; }
+};
+
+// Largest sigma = 1/2 d^T conic d at which alpha = o exp(-sigma) can still reach 1/255, widened by a
+// small margin so that float rounding in the blend loop can never see a pixel outside the tile box.
+// Negative for o < 1/255 (the Gaussian is culled).
+template <typename T>
+inline double sigma_threshold(T opacity) {
+  const double o = double(opacity);
+  if (!(o >= kAlphaMin)) return -1.0;
+  const double L = std::log(o / kAlphaMin);
+  return L * (1.0 + 1e-4) + 1e-4;
+}
+
+// Tile rectangle [x0, x1) x [y0, y1) of Gaussian n in image i; false when it touches no tile.
+// The extent is conservative and opacity aware: the set {d : 1/2 d^T Q d <= L} spans
+// sqrt(2 L (Q^-1)_xx) pixels along x, i.e. sqrt(2 ln(255 o)) standard deviations.
+template <typename T>
+inline bool tile_rect(const IntersectArgs<T>& a, int64_t i, int64_t n, int64_t r[4]) {
+  const int64_t in = i * a.N + n;
+  if (a.radii[in] <= 0) return false;
+  const int64_t row = i / (a.I / a.J);
+  const double L = sigma_threshold(a.opacities[row * a.N + n]);
+  if (L < 0) return false;
+  const double qa = a.conics[in * 3 + 0], qb = a.conics[in * 3 + 1], qc = a.conics[in * 3 + 2];
+  const double det = qa * qc - qb * qb;
+  if (!(det > 0) || !(qa > 0)) return false;
+  const double sxx = qc / det, syy = qa / det;  // Sigma2D diagonal
+  const double rx = std::sqrt(2.0 * L * sxx) * (1.0 + 1e-6) + 1e-3;
+  const double ry = std::sqrt(2.0 * L * syy) * (1.0 + 1e-6) + 1e-3;
+  const double mx = a.means2d[in * 2 + 0], my = a.means2d[in * 2 + 1];
+  if (!std::isfinite(mx) || !std::isfinite(my) || !std::isfinite(rx) || !std::isfinite(ry)) return false;
+  // Pixel column j (centre j + 0.5) is inside when |j + 0.5 - mx| <= rx.
+  const double jx0 = std::ceil(mx - rx - 0.5), jx1 = std::floor(mx + rx - 0.5);
+  const double jy0 = std::ceil(my - ry - 0.5), jy1 = std::floor(my + ry - 0.5);
+  if (jx1 < 0 || jy1 < 0 || jx0 > double(a.width - 1) || jy0 > double(a.height - 1) || jx0 > jx1 || jy0 > jy1) return false;
+  const int64_t px0 = int64_t(std::max(jx0, 0.0)), px1 = int64_t(std::min(jx1, double(a.width - 1)));
+  const int64_t py0 = int64_t(std::max(jy0, 0.0)), py1 = int64_t(std::min(jy1, double(a.height - 1)));
+  r[0] = px0 / a.tile_size; r[1] = px1 / a.tile_size + 1;
+  r[2] = py0 / a.tile_size; r[3] = py1 / a.tile_size + 1;
+  return true;
+}
+
+// Pass 1: counts[i * tiles + t] = number of Gaussians touching tile t of image i.
+template <typename T, typename ParallelFor>
+void intersect_count(const IntersectArgs<T>& a, int64_t* counts, ParallelFor&& pf) {
+  const int64_t tx = a.tiles_x(), tiles = tx * a.tiles_y();
+  pf(a.I, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      int64_t* cnt = counts + i * tiles;
+      std::fill(cnt, cnt + tiles, int64_t(0));
+      for (int64_t n = 0; n < a.N; ++n) {
+        int64_t r[4];
+        if (!tile_rect(a, i, n, r)) continue;
+        for (int64_t y = r[2]; y < r[3]; ++y)
+          for (int64_t x = r[0]; x < r[1]; ++x) cnt[y * tx + x] += 1;
+      }
+    }
+  });
+}
+
+// Exclusive prefix sum of counts into offsets (same length); returns the total.
+inline int64_t exclusive_scan(const int64_t* counts, int64_t* offsets, int64_t len) {
+  int64_t acc = 0;
+  for (int64_t k = 0; k < len; ++k) {
+    offsets[k] = acc;
+    acc += counts[k];
+  }
+  return acc;
+}
+
+// Pass 2: fill flat_ids (Gaussian index n within its image) so that each tile's range
+// [offsets[t], offsets[t + 1]) lists its Gaussians by increasing depth, ties by index.
+template <typename T, typename ParallelFor>
+void intersect_fill(const IntersectArgs<T>& a, const int64_t* offsets, int32_t* flat_ids, ParallelFor&& pf) {
+  const int64_t tx = a.tiles_x(), tiles = tx * a.tiles_y();
+  pf(a.I, 1, [&](int64_t begin, int64_t end) {
+    std::vector<int64_t> order, cursor(tiles);
+    std::vector<int64_t> rects;
+    for (int64_t i = begin; i < end; ++i) {
+      order.clear();
+      rects.assign(a.N * 4, 0);
+      for (int64_t n = 0; n < a.N; ++n)
+        if (tile_rect(a, i, n, rects.data() + n * 4)) order.push_back(n);
+      const T* dep = a.depths + i * a.N;
+      // Indices are pushed in increasing order, so a stable sort by depth breaks ties by index.
+      std::stable_sort(order.begin(), order.end(), [dep](int64_t l, int64_t r) { return dep[l] < dep[r]; });
+      std::copy(offsets + i * tiles, offsets + (i + 1) * tiles, cursor.begin());
+      for (int64_t n : order) {
+        const int64_t* r = rects.data() + n * 4;
+        for (int64_t y = r[2]; y < r[3]; ++y)
+          for (int64_t x = r[0]; x < r[1]; ++x) flat_ids[cursor[y * tx + x]++] = int32_t(n);
+      }
+    }
+  });
+}
+
+}  // namespace cpu
+}  // namespace geal_splat

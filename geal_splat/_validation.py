@@ -1,0 +1,144 @@
+"""Argument checks for :func:`geal_splat.rasterization`: clear errors that name the argument.
+
+Shape, dtype and device problems raise TypeError/ValueError before any kernel runs. NaN/Inf values
+are checked in eager mode here (ValueError); under ``torch.compile`` the data-dependent check is left
+to the C++ drivers, which raise RuntimeError for the same inputs.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Optional, Sequence
+
+import torch
+from torch import Tensor
+
+RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
+TILE_SIZES = (8, 16, 32)
+_FLOAT_DTYPES = (torch.float32, torch.float64)
+
+
+def _shape(t: Tensor) -> str:
+    return str(tuple(t.shape))
+
+
+def check_tensor(x, name: str, dtype: Optional[torch.dtype]) -> Tensor:
+    """Type, device and dtype of one tensor argument; returns it."""
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.device.type != "cpu":
+        raise ValueError(f"{name} is on {x.device}; geal_splat is CPU only, move it with .cpu()")
+    if x.dtype not in _FLOAT_DTYPES:
+        raise TypeError(f"{name} must be float32 or float64, got {x.dtype}")
+    if dtype is not None and x.dtype != dtype:
+        raise TypeError(f"{name} has dtype {x.dtype} but means has {dtype}; all inputs must share one dtype")
+    return x
+
+
+def check_shape(x: Tensor, name: str, expected: Sequence[int], meaning: str) -> None:
+    if tuple(x.shape) != tuple(expected):
+        raise ValueError(f"{name} must have shape {meaning} = {tuple(expected)}, got {_shape(x)}")
+
+
+def check_finite(x: Tensor, name: str) -> None:
+    """NaN/Inf check (eager only: under torch.compile the C++ driver repeats it at run time)."""
+    if torch.compiler.is_compiling():
+        return
+    if x.numel() > 0 and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} contains NaN or Inf")
+
+
+def check_int(x, name: str, minimum: int) -> int:
+    if isinstance(x, bool) or not isinstance(x, numbers.Integral):
+        raise TypeError(f"{name} must be an int, got {type(x).__name__}")
+    if int(x) < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {x}")
+    return int(x)
+
+
+def check_float(x, name: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(x).__name__}")
+    if not math.isfinite(float(x)):
+        raise ValueError(f"{name} must be finite, got {x}")
+    return float(x)
+
+
+def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane,
+                                  far_plane, eps2d, backgrounds, render_mode, tile_size, topk, covars) -> dict:
+    """Checks every argument of :func:`geal_splat.rasterization`.
+
+    Returns:
+        dict with batch (tuple), N, C, D, per_camera_colors (bool) and the parsed scalars.
+    """
+    means = check_tensor(means, "means", None)
+    dtype = means.dtype
+    if means.dim() < 2 or means.shape[-1] != 3:
+        raise ValueError(f"means must have shape [..., N, 3], got {_shape(means)}")
+    batch = tuple(means.shape[:-2])
+    N = means.shape[-2]
+    if any(b == 0 for b in batch):
+        raise ValueError(f"means has an empty batch dimension: {_shape(means)}")
+
+    if not isinstance(render_mode, str) or render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
+    if isinstance(tile_size, bool) or not isinstance(tile_size, numbers.Integral) or int(tile_size) not in TILE_SIZES:
+        raise ValueError(f"tile_size must be one of {TILE_SIZES}, got {tile_size!r}")
+    width = check_int(width, "width", 1)
+    height = check_int(height, "height", 1)
+    topk = check_int(topk, "topk", 0)
+    near_plane = check_float(near_plane, "near_plane")
+    far_plane = check_float(far_plane, "far_plane")
+    eps2d = check_float(eps2d, "eps2d")
+    if not near_plane < far_plane:
+        raise ValueError(f"near_plane must be < far_plane, got {near_plane} and {far_plane}")
+    if eps2d < 0:
+        raise ValueError(f"eps2d must be >= 0, got {eps2d}")
+
+    viewmats = check_tensor(viewmats, "viewmats", dtype)
+    if viewmats.dim() != len(batch) + 3 or tuple(viewmats.shape[:-3]) != batch or viewmats.shape[-2:] != (4, 4):
+        raise ValueError(f"viewmats must have shape [..., C, 4, 4] with batch dims {batch}, got {_shape(viewmats)}")
+    C = viewmats.shape[-3]
+    if C == 0:
+        raise ValueError("viewmats holds no camera (C = 0)")
+    Ks = check_tensor(Ks, "Ks", dtype)
+    check_shape(Ks, "Ks", batch + (C, 3, 3), "[..., C, 3, 3]")
+
+    if covars is not None:
+        covars = check_tensor(covars, "covars", dtype)
+        check_shape(covars, "covars", batch + (N, 3, 3), "[..., N, 3, 3]")
+    else:
+        if quats is None or scales is None:
+            raise ValueError("give quats and scales, or covars")
+        quats = check_tensor(quats, "quats", dtype)
+        scales = check_tensor(scales, "scales", dtype)
+        check_shape(quats, "quats", batch + (N, 4), "[..., N, 4]")
+        check_shape(scales, "scales", batch + (N, 3), "[..., N, 3]")
+
+    opacities = check_tensor(opacities, "opacities", dtype)
+    check_shape(opacities, "opacities", batch + (N,), "[..., N]")
+
+    colors = check_tensor(colors, "colors", dtype)
+    if colors.dim() == len(batch) + 2 and tuple(colors.shape[:-1]) == batch + (N,):
+        per_camera = False
+    elif colors.dim() == len(batch) + 3 and tuple(colors.shape[:-1]) == batch + (C, N):
+        per_camera = True
+    else:
+        raise ValueError(f"colors must have shape [..., N, D] = {batch + (N,)} + (D,) or [..., C, N, D] = "
+                         f"{batch + (C, N)} + (D,), got {_shape(colors)}")
+    D = colors.shape[-1]
+    if D == 0:
+        raise ValueError("colors must have at least one channel (D >= 1), got D = 0")
+
+    if backgrounds is not None:
+        backgrounds = check_tensor(backgrounds, "backgrounds", dtype)
+        check_shape(backgrounds, "backgrounds", batch + (C, D), "[..., C, D]")
+
+    for name, x in (("means", means), ("quats", quats), ("scales", scales), ("covars", covars),
+                    ("opacities", opacities), ("colors", colors), ("viewmats", viewmats), ("Ks", Ks),
+                    ("backgrounds", backgrounds)):
+        if x is not None:
+            check_finite(x, name)
+
+    return dict(batch=batch, N=N, C=C, D=D, per_camera_colors=per_camera, width=width, height=height,
+                near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, tile_size=int(tile_size), topk=topk)

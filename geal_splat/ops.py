@@ -1,0 +1,242 @@
+"""Python side of the geal_splat custom ops: fake (meta) kernels and autograd.
+
+The CPU kernels are registered in C++ (csrc/*.cpp, one ``TORCH_LIBRARY(geal_splat, m)`` block in
+csrc/ops.cpp). This module adds what torch needs around them:
+
+- fake kernels (``torch.library.register_fake``), so ``torch.compile(fullgraph=True)`` can trace
+  through the ops; the intersection's length is data dependent and is a dynamic size;
+- autograd (``torch.library.register_autograd``) for the projection and the rasterizer; the tile
+  intersection is integer bookkeeping and not differentiable.
+
+The thin wrappers below (:func:`project`, :func:`intersect_tiles`, :func:`rasterize_to_pixels`) take
+flattened shapes: S scenes, C cameras per scene, I = S * C images. Most users want
+:func:`geal_splat.rasterization` instead.
+"""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import torch
+from torch import Tensor
+
+from . import _C  # noqa: F401  (registers the C++ ops)
+
+_ops = torch.ops.geal_splat
+
+
+def _tiles(width: int, height: int, tile_size: int) -> Tuple[int, int]:
+    return (height + tile_size - 1) // tile_size, (width + tile_size - 1) // tile_size
+
+
+# ----------------------------------------------------------------------------------------------
+# Fake kernels: shapes and dtypes only.
+
+
+@torch.library.register_fake("geal_splat::projection_ewa")
+def _projection_fake(means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near_plane, far_plane):
+    S, N = means.shape[0], means.shape[1]
+    C = viewmats.shape[1]
+    return (
+        means.new_empty((S, C, N, 2)),
+        means.new_empty((S, C, N, 3)),
+        means.new_empty((S, C, N)),
+        means.new_empty((S, C, N), dtype=torch.int32),
+    )
+
+
+@torch.library.register_fake("geal_splat::projection_ewa_backward")
+def _projection_backward_fake(means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near_plane,
+                              far_plane, v_means2d, v_conics, v_depths):
+    S, N = means.shape[0], means.shape[1]
+    if covars is not None:
+        return (means.new_empty((S, N, 3)), means.new_empty((0,)), means.new_empty((0,)), means.new_empty((S, N, 3, 3)))
+    return (means.new_empty((S, N, 3)), means.new_empty((S, N, 4)), means.new_empty((S, N, 3)), means.new_empty((0,)))
+
+
+@torch.library.register_fake("geal_splat::intersect_tiles")
+def _intersect_fake(means2d, conics, opacities, depths, radii, width, height, tile_size):
+    ty, tx = _tiles(width, height, tile_size)
+    n_isect = torch.library.get_ctx().new_dynamic_size()
+    return (
+        means2d.new_empty((means2d.shape[0], ty, tx), dtype=torch.int64),
+        means2d.new_empty((n_isect,), dtype=torch.int32),
+    )
+
+
+@torch.library.register_fake("geal_splat::rasterize_to_pixels")
+def _rasterize_fake(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height,
+                    tile_size, topk):
+    I, D = means2d.shape[0], colors.shape[-1]
+    return (
+        means2d.new_empty((I, height, width, D)),
+        means2d.new_empty((I, height, width, 1)),
+        means2d.new_empty((I, height, width, topk), dtype=torch.int32),
+        means2d.new_empty((I, height, width, topk)),
+    )
+
+
+@torch.library.register_fake("geal_splat::rasterize_to_pixels_backward")
+def _rasterize_backward_fake(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width,
+                             height, tile_size, v_render_colors, v_render_alphas):
+    return (
+        torch.empty_like(means2d),
+        torch.empty_like(conics),
+        torch.empty_like(colors),
+        torch.empty_like(opacities),
+        torch.empty_like(backgrounds) if backgrounds is not None else means2d.new_empty((0,)),
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Autograd.
+
+
+def _projection_setup_context(ctx, inputs, output):
+    means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near_plane, far_plane = inputs
+    ctx.save_for_backward(means, quats, scales, covars, viewmats, Ks)
+    ctx.settings = (width, height, eps2d, near_plane, far_plane)
+
+
+def _projection_backward(ctx, v_means2d, v_conics, v_depths, v_radii):
+    means, quats, scales, covars, viewmats, Ks = ctx.saved_tensors
+    means2d_shape = means.shape[:1] + viewmats.shape[1:2] + means.shape[1:2]
+    if v_means2d is None:
+        v_means2d = means.new_zeros(means2d_shape + (2,))
+    if v_conics is None:
+        v_conics = means.new_zeros(means2d_shape + (3,))
+    if v_depths is None:
+        v_depths = means.new_zeros(means2d_shape)
+    v_means, v_quats, v_scales, v_covars = _ops.projection_ewa_backward(
+        means, quats, scales, covars, viewmats, Ks, *ctx.settings, v_means2d, v_conics, v_depths)
+    if covars is not None:
+        v_quats = v_scales = None
+    else:
+        v_covars = None
+    return v_means, v_quats, v_scales, v_covars, None, None, None, None, None, None, None
+
+
+torch.library.register_autograd(
+    "geal_splat::projection_ewa", _projection_backward, setup_context=_projection_setup_context)
+
+
+def _rasterize_setup_context(ctx, inputs, output):
+    means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size, topk = inputs
+    ctx.save_for_backward(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids)
+    ctx.settings = (width, height, tile_size)
+
+
+def _rasterize_backward(ctx, v_colors, v_alphas, v_topk_ids, v_topk_weights):
+    means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids = ctx.saved_tensors
+    width, height, tile_size = ctx.settings
+    I, D = means2d.shape[0], colors.shape[-1]
+    if v_colors is None:
+        v_colors = means2d.new_zeros((I, height, width, D))
+    if v_alphas is None:
+        v_alphas = means2d.new_zeros((I, height, width, 1))
+    g_means2d, g_conics, g_colors, g_opacities, g_backgrounds = _ops.rasterize_to_pixels_backward(
+        means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
+        v_colors, v_alphas)
+    if backgrounds is None:
+        g_backgrounds = None
+    return g_means2d, g_conics, g_colors, g_opacities, g_backgrounds, None, None, None, None, None, None
+
+
+torch.library.register_autograd(
+    "geal_splat::rasterize_to_pixels", _rasterize_backward, setup_context=_rasterize_setup_context)
+
+
+# ----------------------------------------------------------------------------------------------
+# Wrappers with documented shapes.
+
+
+def project(
+    means: Tensor,  # [S, N, 3]
+    quats: Optional[Tensor],  # [S, N, 4] (w, x, y, z)
+    scales: Optional[Tensor],  # [S, N, 3]
+    covars: Optional[Tensor],  # [S, N, 3, 3]
+    viewmats: Tensor,  # [S, C, 4, 4]
+    Ks: Tensor,  # [S, C, 3, 3]
+    width: int,
+    height: int,
+    eps2d: float = 0.3,
+    near_plane: float = 0.01,
+    far_plane: float = 1e10,
+) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+    """EWA projection (SPEC §2), differentiable in means, quats, scales / covars.
+
+    Args:
+        means: world-space centres.
+        quats: rotations (w, x, y, z), normalised inside; None when ``covars`` is given.
+        scales: per-axis standard deviations; None when ``covars`` is given.
+        covars: world covariances, used instead of quats and scales when not None.
+        viewmats: world-to-camera matrices (OpenCV axes).
+        Ks: pinhole intrinsics.
+        width, height: image size (sets the Jacobian clamp).
+        eps2d: added to the 2D covariance's diagonal.
+        near_plane, far_plane: Gaussians with tz outside [near, far] are culled.
+
+    Returns:
+        means2d [S, C, N, 2], conics [S, C, N, 3] (a, b, c of Σ2D⁻¹ = [[a, b], [b, c]]),
+        depths [S, C, N] (camera tz), radii [S, C, N] int32 (0 where culled).
+    """
+    return _ops.projection_ewa(means, quats, scales, covars, viewmats, Ks, int(width), int(height), float(eps2d),
+                               float(near_plane), float(far_plane))
+
+
+def intersect_tiles(
+    means2d: Tensor,  # [I, N, 2]
+    conics: Tensor,  # [I, N, 3]
+    opacities: Tensor,  # [J, N], J divides I
+    depths: Tensor,  # [I, N]
+    radii: Tensor,  # [I, N] int32
+    width: int,
+    height: int,
+    tile_size: int = 16,
+) -> Tuple[Tensor, Tensor]:
+    """Bins Gaussians into tiles, sorted by (image, tile, depth, index); not differentiable.
+
+    Args:
+        means2d, conics, depths, radii: projection outputs flattened to I images.
+        opacities: image i uses row i // (I // J).
+        width, height: image size.
+        tile_size: 8, 16 or 32 pixels.
+
+    Returns:
+        tile_offsets int64 [I, tiles_y, tiles_x] (start of each tile's range in flat_ids) and
+        flat_ids int32 [M] (Gaussian index within its image).
+    """
+    return _ops.intersect_tiles(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(), radii,
+                                int(width), int(height), int(tile_size))
+
+
+def rasterize_to_pixels(
+    means2d: Tensor,  # [I, N, 2]
+    conics: Tensor,  # [I, N, 3]
+    colors: Tensor,  # [J, N, D], J divides I
+    opacities: Tensor,  # [J', N], J' divides I
+    backgrounds: Optional[Tensor],  # [I, D]
+    tile_offsets: Tensor,  # [I, tiles_y, tiles_x] int64
+    flat_ids: Tensor,  # [M] int32
+    width: int,
+    height: int,
+    tile_size: int = 16,
+    topk: int = 0,
+) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Front-to-back compositing of any number of channels; differentiable except the top-K outputs.
+
+    Args:
+        means2d, conics: projected Gaussians.
+        colors: channels to blend; image i reads row i // (I // J).
+        opacities: image i reads row i // (I // J').
+        backgrounds: optional colour behind the Gaussians, one per image.
+        tile_offsets, flat_ids: from :func:`intersect_tiles` with the same width, height, tile_size.
+        width, height: image size.
+        tile_size: 8, 16 or 32.
+        topk: number of largest contributors αᵢTᵢ to return per pixel.
+
+    Returns:
+        render_colors [I, H, W, D], render_alphas [I, H, W, 1], topk_ids int32 [I, H, W, K]
+        (-1 where empty) and topk_weights [I, H, W, K] (decreasing; not differentiable).
+    """
+    return _ops.rasterize_to_pixels(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids,
+                                    int(width), int(height), int(tile_size), int(topk))

@@ -1,0 +1,429 @@
+// Tests of the torch-free kernel core (csrc/cpu/*.h): built by CMakeLists.txt, run by ctest, under
+// AddressSanitizer + UBSan in CI (tests/cpp/run_ctest.sh).
+//
+// - a single Gaussian's render against the closed form;
+// - the tiled render against a dense evaluation of SPEC §2's rules (every pixel x every Gaussian);
+// - intersection order (tile, depth, index) and completeness;
+// - top-K against a sort of the dense weights;
+// - projection against hand-computed values;
+// - analytic backward (rasterize + projection) against central finite differences in double;
+// - identical results for 1, 2 and 3 threads.
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <functional>
+#include <random>
+#include <thread>
+#include <vector>
+
+#include "cpu/constants.h"
+#include "cpu/intersect_cpu.h"
+#include "cpu/projection_cpu.h"
+#include "cpu/rasterize_cpu.h"
+
+using namespace geal_splat::cpu;
+
+static int g_failures = 0;
+#define EXPECT(cond, ...)                                    \
+  do {                                                       \
+    if (!(cond)) {                                           \
+      ++g_failures;                                          \
+      std::fprintf(stderr, "FAIL %s:%d: ", __FILE__, __LINE__); \
+      std::fprintf(stderr, __VA_ARGS__);                     \
+      std::fprintf(stderr, "\n");                            \
+    }                                                        \
+  } while (0)
+
+// Serial loop, and a loop over `threads` std::threads with uneven chunks.
+struct SerialFor {
+  template <typename F>
+  void operator()(int64_t n, int64_t, F&& fn) const {
+    if (n > 0) fn(0, n);
+  }
+};
+struct ThreadsFor {
+  int threads;
+  template <typename F>
+  void operator()(int64_t n, int64_t, F&& fn) const {
+    std::vector<std::thread> pool;
+    const int64_t chunk = (n + threads - 1) / threads;
+    for (int64_t b = 0; b < n; b += chunk) pool.emplace_back([&fn, b, n, chunk] { fn(b, std::min(n, b + chunk)); });
+    for (auto& t : pool) t.join();
+  }
+};
+
+// A scene in projected form: I images, N Gaussians, D channels (colours shared by all images).
+struct Scene2D {
+  int64_t I = 1, N = 0, D = 0, W = 0, H = 0, tile = 16;
+  std::vector<double> means2d, conics, colors, opac, depths, bg;
+  std::vector<int32_t> radii;
+};
+
+struct Binned {
+  std::vector<int64_t> offsets;
+  std::vector<int32_t> ids;
+};
+
+template <typename PF>
+Binned bin(const Scene2D& s, PF pf) {
+  IntersectArgs<double> a;
+  a.I = s.I; a.N = s.N; a.J = 1;
+  a.means2d = s.means2d.data(); a.conics = s.conics.data(); a.opacities = s.opac.data();
+  a.depths = s.depths.data(); a.radii = s.radii.data();
+  a.width = s.W; a.height = s.H; a.tile_size = s.tile;
+  const int64_t tiles = a.tiles_x() * a.tiles_y();
+  std::vector<int64_t> counts(s.I * tiles);
+  Binned b;
+  b.offsets.resize(s.I * tiles);
+  intersect_count(a, counts.data(), pf);
+  const int64_t M = exclusive_scan(counts.data(), b.offsets.data(), counts.size());
+  b.ids.resize(M);
+  intersect_fill(a, b.offsets.data(), b.ids.data(), pf);
+  return b;
+}
+
+RasterArgs<double> raster_args(const Scene2D& s, const Binned& b) {
+  RasterArgs<double> a;
+  a.I = s.I; a.N = s.N; a.D = s.D; a.Jc = 1; a.Jo = 1;
+  a.width = s.W; a.height = s.H; a.tile_size = s.tile;
+  a.means2d = s.means2d.data(); a.conics = s.conics.data(); a.colors = s.colors.data();
+  a.opacities = s.opac.data(); a.backgrounds = s.bg.empty() ? nullptr : s.bg.data();
+  a.tile_offsets = b.offsets.data(); a.flat_ids = b.ids.data(); a.M = int64_t(b.ids.size());
+  return a;
+}
+
+struct Render {
+  std::vector<double> colors, alphas, topk_w;
+  std::vector<int32_t> topk_ids;
+};
+
+template <typename PF>
+Render render(const Scene2D& s, int64_t K, PF pf) {
+  const Binned b = bin(s, pf);
+  const auto a = raster_args(s, b);
+  Render r;
+  const int64_t P = s.I * s.H * s.W;
+  r.colors.assign(P * s.D, -1.0); r.alphas.assign(P, -1.0);
+  r.topk_w.assign(P * K, -1.0); r.topk_ids.assign(P * K, -7);
+  rasterize_forward(a, K, r.colors.data(), r.alphas.data(), K ? r.topk_ids.data() : nullptr,
+                    K ? r.topk_w.data() : nullptr, pf);
+  return r;
+}
+
+// Dense evaluation of SPEC §2 (image 0): every pixel against every Gaussian in (depth, index) order.
+struct DensePixel {
+  std::vector<double> color;
+  double alpha;
+  std::vector<std::pair<double, int>> weights;  // (alpha_i T_i, id) in blend order
+};
+DensePixel dense_pixel(const Scene2D& s, int64_t x, int64_t y) {
+  std::vector<int> order;
+  for (int n = 0; n < s.N; ++n)
+    if (s.radii[n] > 0) order.push_back(n);
+  std::stable_sort(order.begin(), order.end(), [&](int l, int r) { return s.depths[l] < s.depths[r]; });
+  DensePixel p;
+  p.color.assign(s.D, 0.0);
+  double T = 1.0;
+  const double px = x + 0.5, py = y + 0.5;
+  for (int n : order) {
+    const double dx = s.means2d[n * 2] - px, dy = s.means2d[n * 2 + 1] - py;
+    const double sigma = 0.5 * (s.conics[n * 3] * dx * dx + s.conics[n * 3 + 2] * dy * dy) + s.conics[n * 3 + 1] * dx * dy;
+    const double alpha = std::min(kAlphaMax, s.opac[n] * std::exp(-sigma));
+    if (alpha < kAlphaMin) continue;
+    const double next = T * (1 - alpha);
+    if (next < kTransmittanceMin) break;
+    for (int d = 0; d < s.D; ++d) p.color[d] += s.colors[n * s.D + d] * alpha * T;
+    p.weights.push_back({alpha * T, n});
+    T = next;
+  }
+  for (int d = 0; d < s.D; ++d) p.color[d] += T * (s.bg.empty() ? 0.0 : s.bg[d]);
+  p.alpha = 1 - T;
+  return p;
+}
+
+Scene2D random_scene(int64_t N, int64_t D, int64_t W, int64_t H, int64_t tile, unsigned seed, bool with_bg) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> U(0, 1);
+  Scene2D s;
+  s.N = N; s.D = D; s.W = W; s.H = H; s.tile = tile;
+  for (int64_t n = 0; n < N; ++n) {
+    s.means2d.push_back(U(rng) * (W + 10) - 5);
+    s.means2d.push_back(U(rng) * (H + 10) - 5);
+    const double sx = 0.5 + 4 * U(rng), sy = 0.5 + 4 * U(rng), rho = 1.6 * U(rng) - 0.8;
+    const double c00 = sx * sx, c11 = sy * sy, c01 = rho * sx * sy, det = c00 * c11 - c01 * c01;
+    s.conics.push_back(c11 / det); s.conics.push_back(-c01 / det); s.conics.push_back(c00 / det);
+    s.opac.push_back(n % 7 == 0 ? 1.0 / 300 : 0.05 + 0.95 * U(rng));
+    // A few exactly equal depths test the index tie-break.
+    s.depths.push_back(n % 5 == 0 ? 2.0 : 1 + U(rng) * 3);
+    s.radii.push_back(n % 11 == 3 ? 0 : 1);
+    for (int64_t d = 0; d < D; ++d) s.colors.push_back(U(rng) * 2 - 0.5);
+  }
+  if (with_bg)
+    for (int64_t d = 0; d < D; ++d) s.bg.push_back(U(rng));
+  return s;
+}
+
+void test_single_gaussian_closed_form() {
+  Scene2D s;
+  s.N = 1; s.D = 3; s.W = 21; s.H = 17; s.tile = 8;
+  s.means2d = {10.3, 7.9};
+  const double var = 2.0;  // isotropic, sigma2D^2 = 2
+  s.conics = {1 / var, 0.0, 1 / var};
+  s.opac = {0.7};
+  s.depths = {1.0};
+  s.radii = {5};
+  s.colors = {0.2, 0.5, 1.0};
+  s.bg = {0.1, 0.0, 0.3};
+  const Render r = render(s, 0, SerialFor{});
+  double max_err = 0;
+  for (int64_t y = 0; y < s.H; ++y)
+    for (int64_t x = 0; x < s.W; ++x) {
+      const double dx = 10.3 - (x + 0.5), dy = 7.9 - (y + 0.5);
+      double alpha = 0.7 * std::exp(-(dx * dx + dy * dy) / (2 * var));
+      if (alpha < 1.0 / 255) alpha = 0;
+      for (int d = 0; d < 3; ++d)
+        max_err = std::max(max_err, std::abs(r.colors[(y * s.W + x) * 3 + d] - (alpha * s.colors[d] + (1 - alpha) * s.bg[d])));
+      max_err = std::max(max_err, std::abs(r.alphas[y * s.W + x] - alpha));
+    }
+  EXPECT(max_err < 1e-12, "single Gaussian differs from the closed form by %g", max_err);
+}
+
+void test_dense_agreement_and_topk(int64_t tile, int64_t D) {
+  Scene2D s = random_scene(60, D, 37, 29, tile, 1234 + unsigned(tile) + unsigned(D), true);
+  const int64_t K = 4;
+  const Render r = render(s, K, SerialFor{});
+  double max_err = 0;
+  int topk_bad = 0, nonempty = 0;
+  for (int64_t y = 0; y < s.H; ++y)
+    for (int64_t x = 0; x < s.W; ++x) {
+      const DensePixel p = dense_pixel(s, x, y);
+      const int64_t pix = y * s.W + x;
+      for (int64_t d = 0; d < D; ++d) max_err = std::max(max_err, std::abs(r.colors[pix * D + d] - p.color[d]));
+      max_err = std::max(max_err, std::abs(r.alphas[pix] - p.alpha));
+      if (p.alpha > 0) ++nonempty;
+      auto w = p.weights;  // stable: ties keep blend (front-to-back) order
+      std::stable_sort(w.begin(), w.end(), [](auto& l, auto& r2) { return l.first > r2.first; });
+      for (int64_t k = 0; k < K; ++k) {
+        const int want_id = k < int64_t(w.size()) ? w[k].second : -1;
+        const double want_w = k < int64_t(w.size()) ? w[k].first : 0.0;
+        if (r.topk_ids[pix * K + k] != want_id || std::abs(r.topk_w[pix * K + k] - want_w) > 1e-12) ++topk_bad;
+      }
+    }
+  EXPECT(nonempty > s.W * s.H / 4, "random scene renders too few pixels (%d)", nonempty);
+  EXPECT(max_err < 1e-12, "tile %lld D %lld: tiled render differs from dense by %g", (long long)tile, (long long)D, max_err);
+  EXPECT(topk_bad == 0, "tile %lld: %d top-K entries differ from the dense sort", (long long)tile, topk_bad);
+}
+
+void test_intersection_order() {
+  Scene2D s = random_scene(80, 1, 45, 33, 8, 99, false);
+  const Binned b = bin(s, SerialFor{});
+  const int64_t tx = (s.W + 7) / 8, ty = (s.H + 7) / 8;
+  int bad_order = 0, missing = 0;
+  for (int64_t t = 0; t < tx * ty; ++t) {
+    const int64_t e0 = b.offsets[t], e1 = t + 1 < tx * ty ? b.offsets[t + 1] : int64_t(b.ids.size());
+    for (int64_t e = e0 + 1; e < e1; ++e) {
+      const int l = b.ids[e - 1], r = b.ids[e];
+      if (!(s.depths[l] < s.depths[r] || (s.depths[l] == s.depths[r] && l < r))) ++bad_order;
+    }
+    // Completeness: every Gaussian with alpha >= 1/255 at some pixel of the tile is listed.
+    for (int n = 0; n < s.N; ++n) {
+      if (s.radii[n] == 0) continue;
+      bool touches = false;
+      for (int64_t y = (t / tx) * 8; y < std::min((t / tx) * 8 + 8, s.H); ++y)
+        for (int64_t x = (t % tx) * 8; x < std::min((t % tx) * 8 + 8, s.W); ++x) {
+          const double dx = s.means2d[n * 2] - (x + 0.5), dy = s.means2d[n * 2 + 1] - (y + 0.5);
+          const double sg = 0.5 * (s.conics[n * 3] * dx * dx + s.conics[n * 3 + 2] * dy * dy) + s.conics[n * 3 + 1] * dx * dy;
+          if (std::min(kAlphaMax, s.opac[n] * std::exp(-sg)) >= kAlphaMin) touches = true;
+        }
+      if (touches && std::find(b.ids.begin() + e0, b.ids.begin() + e1, n) == b.ids.begin() + e1) ++missing;
+      if (s.opac[n] < kAlphaMin && std::find(b.ids.begin() + e0, b.ids.begin() + e1, n) != b.ids.begin() + e1) ++missing;
+    }
+  }
+  EXPECT(!b.ids.empty(), "no intersections");
+  EXPECT(bad_order == 0, "%d adjacent entries out of (depth, index) order", bad_order);
+  EXPECT(missing == 0, "%d (tile, Gaussian) pairs missing or wrongly present", missing);
+}
+
+// 3D scene for projection + backward tests: S = 1, C cameras.
+struct Scene3D {
+  int64_t C = 2, N = 0, D = 3, W = 24, H = 20;
+  std::vector<double> means, quats, scales, viewmats, Ks, opac, colors;
+};
+
+Scene3D random_scene3d(unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> U(0, 1);
+  Scene3D s;
+  s.N = 6;
+  for (int n = 0; n < s.N; ++n) {
+    for (int k = 0; k < 3; ++k) s.means.push_back(U(rng) * 0.8 - 0.4);
+    for (int k = 0; k < 4; ++k) s.quats.push_back(U(rng) * 2 - 1);
+    for (int k = 0; k < 3; ++k) s.scales.push_back(0.05 + 0.1 * U(rng));
+    s.opac.push_back(0.3 + 0.6 * U(rng));
+    for (int d = 0; d < s.D; ++d) s.colors.push_back(U(rng));
+  }
+  for (int c = 0; c < s.C; ++c) {
+    const double ang = 0.3 * c;  // rotate about y, camera 2.5 units away
+    const double R[9] = {std::cos(ang), 0, std::sin(ang), 0, 1, 0, -std::sin(ang), 0, std::cos(ang)};
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) s.viewmats.push_back(R[i * 3 + j]);
+      s.viewmats.push_back(i == 2 ? 2.5 : 0.0);
+    }
+    for (int j = 0; j < 3; ++j) s.viewmats.push_back(0.0);
+    s.viewmats.push_back(1.0);
+    const double K[9] = {30, 0, 12, 0, 30, 10, 0, 0, 1};
+    for (double k : K) s.Ks.push_back(k);
+  }
+  return s;
+}
+
+ProjectionArgs<double> proj_args(const Scene3D& s) {
+  ProjectionArgs<double> a;
+  a.S = 1; a.C = s.C; a.N = s.N;
+  a.means = s.means.data(); a.quats = s.quats.data(); a.scales = s.scales.data();
+  a.viewmats = s.viewmats.data(); a.Ks = s.Ks.data();
+  a.width = s.W; a.height = s.H;
+  return a;
+}
+
+// Full forward; returns loss = sum(render * wc) + sum(alpha * wa) and fills gradients when asked.
+double loss_and_grads(const Scene3D& s, const std::vector<double>& wc, const std::vector<double>& wa,
+                      std::vector<double>* g_means, std::vector<double>* g_quats, std::vector<double>* g_scales,
+                      std::vector<double>* g_opac, std::vector<double>* g_colors) {
+  const auto pa = proj_args(s);
+  const int64_t CN = s.C * s.N;
+  Scene2D t;
+  t.I = s.C; t.N = s.N; t.D = s.D; t.W = s.W; t.H = s.H; t.tile = 8;
+  t.means2d.resize(CN * 2); t.conics.resize(CN * 3); t.depths.resize(CN); t.radii.resize(CN);
+  projection_forward(pa, t.means2d.data(), t.conics.data(), t.depths.data(), t.radii.data(), SerialFor{});
+  t.colors = s.colors; t.opac = s.opac;
+  const Binned b = bin(t, SerialFor{});
+  auto ra = raster_args(t, b);
+  const int64_t P = s.C * s.H * s.W;
+  std::vector<double> out(P * s.D), alpha(P);
+  rasterize_forward(ra, 0, out.data(), alpha.data(), nullptr, static_cast<double*>(nullptr), SerialFor{});
+  double loss = 0;
+  for (int64_t i = 0; i < P * s.D; ++i) loss += out[i] * wc[i];
+  for (int64_t i = 0; i < P; ++i) loss += alpha[i] * wa[i];
+  if (!g_means) return loss;
+  const int64_t M = int64_t(b.ids.size()), tiles = int64_t(b.offsets.size()) / s.C;
+  std::vector<double> e_m(M * 2), e_c(M * 3), e_col(M * s.D), e_o(M);
+  EntryGrads<double> eg{e_m.data(), e_c.data(), e_col.data(), e_o.data(), nullptr};
+  (void)tiles;
+  rasterize_backward_tiles(ra, wc.data(), wa.data(), eg, SerialFor{});
+  std::vector<double> v_m2(CN * 2), v_con(CN * 3), v_dep(CN, 0.0);
+  g_colors->assign(s.N * s.D, 0.0);
+  g_opac->assign(s.N, 0.0);
+  rasterize_backward_reduce(ra, eg, v_m2.data(), v_con.data(), g_colors->data(), g_opac->data(), static_cast<double*>(nullptr), SerialFor{});
+  g_means->assign(s.N * 3, 0.0); g_quats->assign(s.N * 4, 0.0); g_scales->assign(s.N * 3, 0.0);
+  projection_backward(pa, v_m2.data(), v_con.data(), v_dep.data(), g_means->data(), g_quats->data(),
+                      g_scales->data(), static_cast<double*>(nullptr), SerialFor{});
+  return loss;
+}
+
+void test_backward_finite_differences() {
+  Scene3D s = random_scene3d(7);
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> U(-1, 1);
+  const int64_t P = s.C * s.H * s.W;
+  std::vector<double> wc(P * s.D), wa(P);
+  for (auto& w : wc) w = U(rng);
+  for (auto& w : wa) w = U(rng);
+  std::vector<double> gm, gq, gs, go, gc;
+  const double L0 = loss_and_grads(s, wc, wa, &gm, &gq, &gs, &go, &gc);
+  EXPECT(std::abs(L0) > 1e-3, "loss is ~0: the test scene renders nothing");
+  const double h = 1e-6;
+  auto check = [&](std::vector<double>& param, const std::vector<double>& grad, const char* name) {
+    double worst = 0, scale = 1e-3;
+    for (size_t k = 0; k < param.size(); ++k) {
+      const double keep = param[k];
+      param[k] = keep + h;
+      const double lp = loss_and_grads(s, wc, wa, nullptr, nullptr, nullptr, nullptr, nullptr);
+      param[k] = keep - h;
+      const double lm = loss_and_grads(s, wc, wa, nullptr, nullptr, nullptr, nullptr, nullptr);
+      param[k] = keep;
+      const double fd = (lp - lm) / (2 * h);
+      worst = std::max(worst, std::abs(fd - grad[k]));
+      scale = std::max(scale, std::abs(fd));
+    }
+    EXPECT(worst <= 1e-5 * scale + 1e-7, "%s: analytic vs finite-difference gradient differ by %g (scale %g)", name,
+           worst, scale);
+    EXPECT(scale > 1e-2, "%s: gradient is ~0 (scale %g), the test is vacuous", name, scale);
+  };
+  check(s.means, gm, "means");
+  check(s.quats, gq, "quats");
+  check(s.scales, gs, "scales");
+  check(s.opac, go, "opacities");
+  check(s.colors, gc, "colors");
+}
+
+void test_projection_values() {
+  Scene3D s = random_scene3d(11);
+  s.C = 1;
+  s.viewmats.resize(16);
+  s.Ks.resize(9);
+  s.means[0] = 0.1; s.means[1] = -0.2; s.means[2] = 0.5;  // camera point (0.1, -0.2, 3.0)
+  const auto a = proj_args(s);
+  std::vector<double> m2(s.N * 2), con(s.N * 3), dep(s.N);
+  std::vector<int32_t> rad(s.N);
+  projection_forward(a, m2.data(), con.data(), dep.data(), rad.data(), SerialFor{});
+  EXPECT(std::abs(dep[0] - 3.0) < 1e-12, "depth %g != 3", dep[0]);
+  EXPECT(std::abs(m2[0] - (30 * 0.1 / 3.0 + 12)) < 1e-12 && std::abs(m2[1] - (30 * -0.2 / 3.0 + 10)) < 1e-12,
+         "means2d (%g, %g) wrong", m2[0], m2[1]);
+  EXPECT(rad[0] > 0 && con[0] > 0 && con[2] > 0, "valid Gaussian culled");
+  // Behind the camera: culled, zero outputs.
+  s.means[2] = -3.0;
+  projection_forward(proj_args(s), m2.data(), con.data(), dep.data(), rad.data(), SerialFor{});
+  EXPECT(rad[0] == 0 && m2[0] == 0 && con[0] == 0 && dep[0] < 0, "Gaussian behind the camera not culled");
+}
+
+void test_thread_independence() {
+  Scene2D s = random_scene(300, 5, 70, 50, 16, 5, true);
+  s.I = 1;
+  const Render r1 = render(s, 3, SerialFor{});
+  const Render r2 = render(s, 3, ThreadsFor{2});
+  const Render r3 = render(s, 3, ThreadsFor{3});
+  EXPECT(r1.colors == r2.colors && r1.colors == r3.colors && r1.alphas == r3.alphas && r1.topk_ids == r3.topk_ids,
+         "forward differs between thread counts");
+  // Backward with threads.
+  const Binned b = bin(s, SerialFor{});
+  const auto a = raster_args(s, b);
+  const int64_t P = s.H * s.W, M = int64_t(b.ids.size()), tiles = int64_t(b.offsets.size());
+  std::vector<double> g(P * s.D), ga(P);
+  std::mt19937 rng(1);
+  std::uniform_real_distribution<double> U(-1, 1);
+  for (auto& x : g) x = U(rng);
+  for (auto& x : ga) x = U(rng);
+  auto run = [&](auto pf) {
+    std::vector<double> e_m(M * 2), e_c(M * 3), e_col(M * s.D), e_o(M), e_bg(tiles * s.D);
+    EntryGrads<double> eg{e_m.data(), e_c.data(), e_col.data(), e_o.data(), e_bg.data()};
+    rasterize_backward_tiles(a, g.data(), ga.data(), eg, pf);
+    std::vector<double> out(s.N * 2 + s.N * 3 + s.N * s.D + s.N + s.D, 0.0);
+    double* p = out.data();
+    rasterize_backward_reduce(a, eg, p, p + s.N * 2, p + s.N * 5, p + s.N * (5 + s.D), p + s.N * (6 + s.D), pf);
+    return out;
+  };
+  const auto b1 = run(SerialFor{});
+  const auto b2 = run(ThreadsFor{2});
+  EXPECT(b1 == b2, "backward differs between thread counts");
+  double norm = 0;
+  for (double x : b1) norm += std::abs(x);
+  EXPECT(norm > 1e-3, "backward is all zero");
+}
+
+int main() {
+  test_single_gaussian_closed_form();
+  for (int64_t tile : {8, 16, 32})
+    for (int64_t D : {1, 3, 64, 129}) test_dense_agreement_and_topk(tile, D);
+  test_intersection_order();
+  test_projection_values();
+  test_backward_finite_differences();
+  test_thread_independence();
+  if (g_failures) {
+    std::fprintf(stderr, "%d failure(s)\n", g_failures);
+    return 1;
+  }
+  std::printf("all kernel tests passed\n");
+  return 0;
+}
