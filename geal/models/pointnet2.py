@@ -1,0 +1,131 @@
+"""PointNet++ MSG backbone (SPEC §4): three multi-scale set-abstraction levels, then feature
+propagation back to every input point.
+
+Shared MLPs run channel-last (Linear + BatchNorm1d over flattened rows), which on a CPU is faster
+than the usual 1x1 Conv2d over [B, C, S, K] because the matmul needs no transposes.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from geal.models.config import GEALConfig
+from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points,
+                                   three_nn_interpolate)
+
+
+class SharedMLP(nn.Module):
+    """Linear -> BatchNorm -> ReLU layers applied to the last dim of a tensor of any rank."""
+
+    def __init__(self, in_dim: int, widths: Sequence[int]):
+        super().__init__()
+        layers: list[nn.Module] = []
+        for width in widths:
+            layers += [nn.Linear(in_dim, width, bias=False), nn.BatchNorm1d(width), nn.ReLU(inplace=True)]
+            in_dim = width
+        self.layers = nn.Sequential(*layers)
+        self.out_dim = in_dim
+
+    def forward(self, x: Tensor) -> Tensor:  # [..., C_in] -> [..., C_out]
+        shape = x.shape[:-1]
+        return self.layers(x.reshape(-1, x.shape[-1])).reshape(*shape, self.out_dim)
+
+    def forward_after_first(self, x: Tensor) -> Tensor:
+        """Run every layer but the first Linear (its output is given): [..., W_0] -> [..., C_out]."""
+        shape = x.shape[:-1]
+        return self.layers[1:](x.reshape(-1, x.shape[-1])).reshape(*shape, self.out_dim)
+
+
+class SetAbstractionMSG(nn.Module):
+    """FPS centroids, then per radius: ball query, relative coordinates + features, MLP, max-pool."""
+
+    def __init__(self, npoint: int, radii: Sequence[float], nsample: Sequence[int], in_dim: int,
+                 mlps: Sequence[Sequence[int]]):
+        super().__init__()
+        self.npoint, self.radii, self.nsample = npoint, tuple(radii), tuple(nsample)
+        self.mlps = nn.ModuleList(SharedMLP(in_dim + 3, widths) for widths in mlps)
+        self.out_dim = sum(m.out_dim for m in self.mlps)
+
+    def forward(self, xyz: Tensor, features: Tensor | None) -> tuple[Tensor, Tensor]:
+        """
+        Args:
+            xyz: Tensor  # [B, N, 3]
+            features: Tensor | None  # [B, N, C]
+
+        Returns:
+            (new_xyz [B, S, 3], new_features [B, S, out_dim])
+        """
+        centre_idx = farthest_point_sample(xyz, self.npoint)
+        new_xyz = gather_points(xyz, centre_idx)
+        pooled = []
+        for radius, k, mlp in zip(self.radii, self.nsample, self.mlps):
+            idx = ball_query(xyz, new_xyz, radius, k)  # [B, S, K]
+            # The first layer is linear in [x_j - c, f_j], so it is applied once per point and
+            # once per centroid, then gathered: W [x_j - c, f_j] = (Wx x_j + Wf f_j) - Wx c.
+            # Same result as grouping first, at a fraction of the cost (N rows, not S*K rows).
+            first: nn.Linear = mlp.layers[0]
+            w_xyz, w_feat = first.weight[:, :3], first.weight[:, 3:]
+            per_point = xyz @ w_xyz.t()
+            if features is not None:
+                per_point = per_point + features @ w_feat.t()
+            grouped = gather_points(per_point, idx) - (new_xyz @ w_xyz.t()).unsqueeze(2)
+            pooled.append(mlp.forward_after_first(grouped).amax(dim=2))
+        return new_xyz, torch.cat(pooled, dim=-1)
+
+
+class FeaturePropagation(nn.Module):
+    """3-NN inverse-distance interpolation from a coarse level, concat skip features, MLP."""
+
+    def __init__(self, in_dim: int, widths: Sequence[int]):
+        super().__init__()
+        self.mlp = SharedMLP(in_dim, widths)
+        self.out_dim = self.mlp.out_dim
+
+    def forward(self, xyz_fine: Tensor, xyz_coarse: Tensor, feat_fine: Tensor | None,
+                feat_coarse: Tensor) -> Tensor:
+        up = three_nn_interpolate(xyz_fine, xyz_coarse, feat_coarse)
+        if feat_fine is not None:
+            up = torch.cat([up, feat_fine], dim=-1)
+        return self.mlp(up)
+
+
+class PointNet2MSG(nn.Module):
+    """PointNet++ MSG encoder-decoder returning per-point features and the multi-scale levels.
+
+    Forward returns a dict:
+        "point_features": Tensor [B, N, out_dim] (out_dim = fp1_mlp[-1], 512 by default),
+        "levels": list of (xyz [B, S_l, 3], features [B, S_l, C_l]) for SA1, SA2, SA3
+            (fine to coarse: 512/128/64 centroids with 320/512/512 channels by default).
+    """
+
+    def __init__(self, config: GEALConfig):
+        super().__init__()
+        c = config
+        self.sa1 = SetAbstractionMSG(c.sa1_npoint, c.sa1_radii, c.sa1_nsample, 0, c.sa1_mlps)
+        self.sa2 = SetAbstractionMSG(c.sa2_npoint, c.sa2_radii, c.sa2_nsample, self.sa1.out_dim, c.sa2_mlps)
+        self.sa3 = SetAbstractionMSG(c.sa3_npoint, c.sa3_radii, c.sa3_nsample, self.sa2.out_dim, c.sa3_mlps)
+        self.fp3 = FeaturePropagation(self.sa3.out_dim + self.sa2.out_dim, c.fp3_mlp)
+        self.fp2 = FeaturePropagation(self.fp3.out_dim + self.sa1.out_dim, c.fp2_mlp)
+        self.fp1 = FeaturePropagation(self.fp2.out_dim + 3, c.fp1_mlp)
+        self.level_dims = (self.sa1.out_dim, self.sa2.out_dim, self.sa3.out_dim)
+        self.out_dim = self.fp1.out_dim
+
+    def forward(self, xyz: Tensor) -> dict:
+        """
+        Args:
+            xyz: Tensor  # [B, N, 3], N >= sa1_npoint, finite.
+        """
+        if xyz.dim() != 3 or xyz.shape[-1] != 3:
+            raise ValueError(f"points must be [B, N, 3], got {tuple(xyz.shape)}")
+        if xyz.shape[1] < self.sa1.npoint:
+            raise ValueError(f"points has N={xyz.shape[1]} points; this model needs at least "
+                             f"sa1_npoint={self.sa1.npoint}")
+        xyz1, f1 = self.sa1(xyz, None)
+        xyz2, f2 = self.sa2(xyz1, f1)
+        xyz3, f3 = self.sa3(xyz2, f2)
+        u2 = self.fp3(xyz2, xyz3, f2, f3)
+        u1 = self.fp2(xyz1, xyz2, f1, u2)
+        u0 = self.fp1(xyz, xyz1, xyz, u1)
+        return {"point_features": u0, "levels": [(xyz1, f1), (xyz2, f2), (xyz3, f3)]}
