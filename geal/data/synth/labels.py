@@ -1,7 +1,7 @@
 """Soft per-point affordance labels of geal-synth.
 
 Each (class, affordance) pair names the parts that carry the affordance. A point's score is
-exp(-d² / (2 s²)) · ((1 + n·n')/2)², d its distance to the nearest sampled point of those parts (so
+exp(-d² / (2 s²)) · (1 + n·n')/2, d its distance to the nearest sampled point of those parts (so
 the parts themselves score 1), s a fraction of the object's radius, n and n' the surface normals at
 the point and at that nearest part point: the labels fall off smoothly from the part like
 3D-AffordanceNet's propagated labels, but do not leak through thin walls (the inside of a mug is
@@ -35,7 +35,7 @@ AFFORDANCE_PARTS = {
     "keyboard": {"press": ("keys",)},
 }
 
-SIGMA_FRACTION = 0.05  # label fall-off s, as a fraction of the object's radius
+SIGMA_FRACTION = 0.06  # label fall-off s, as a fraction of the object's radius
 # Small controls on big objects (a door handle is 0.5 % of a door's area) get a wider fall-off, the
 # way annotators mark the region around a handle, not the handle alone.
 SIGMA_OVERRIDES = {("door", "open"): 0.1, ("microwave", "open"): 0.08, ("microwave", "press"): 0.08,
@@ -71,7 +71,7 @@ def soft_scores(points, normals, part_names, point_part, parts, sigma_fraction=S
     distance, nearest = cKDTree(source).query(points, k=1, distance_upper_bound=reach)
     found = np.isfinite(distance)
     scores = np.zeros(len(points), dtype=np.float32)
-    facing = ((1.0 + np.einsum("ij,ij->i", normals[found], source_normals[nearest[found]])) / 2.0) ** 2
+    facing = (1.0 + np.einsum("ij,ij->i", normals[found], source_normals[nearest[found]])) / 2.0
     scores[found] = np.exp(-(distance[found] ** 2) / (2.0 * sigma ** 2)) * facing
     scores[on_parts] = 1.0
     scores[scores < ZERO_BELOW] = 0.0

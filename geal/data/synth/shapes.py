@@ -41,7 +41,7 @@ def build_mug(rng):
     s.cylinder("base", radius, 0.006, (0, 0.003, 0), split={"top": "interior"})
     major = rng.uniform(0.28, 0.38) * height
     s.torus_arc("handle", major, rng.uniform(0.005, 0.009), (radius, height / 2 + 0.006, 0),
-                keep=lambda c: c[:, 0] > 0.15 * major)
+                keep=lambda c: c[:, 0] > 0.0)  # the arc's ends meet the body wall
     return s
 
 
@@ -205,7 +205,9 @@ def build_faucet(rng):
     s.cylinder("column", pipe_r, column_h, (0, 0.02 + column_h / 2, 0))
     s.capsule("spout", pipe_r, spout_l, (0, 0.02 + column_h, spout_l / 2), axis="z")
     s.cylinder("nozzle", pipe_r * 1.2, 0.02, (0, 0.01 + column_h, spout_l))
-    s.box("lever", (0.015, 0.012, rng.uniform(0.06, 0.09)), (0, 0.03 + column_h + pipe_r, -0.04),
+    lever_l = rng.uniform(0.06, 0.09)
+    s.cylinder("lever", pipe_r * 0.9, 0.02, (0, 0.02 + column_h + pipe_r + 0.008, 0))
+    s.box("lever", (0.015, 0.012, lever_l), (0, 0.02 + column_h + pipe_r + 0.018, -lever_l / 2 + 0.01),
           rotation=_rot_x(-0.3))
     return s
 
@@ -244,7 +246,7 @@ def build_trashcan(rng):
            radius, radius - wall, height, (0, height / 2 + 0.01, 0))
     s.cylinder("base", radius, 0.01, (0, 0.005, 0), split={"top": "interior"})
     s.tube({"default": "rim"}, radius * 1.04, radius - wall, 0.025, (0, height - 0.0125 + 0.01, 0))
-    lid_lift = rng.uniform(0.0, 0.08)
+    lid_lift = rng.uniform(0.0, 0.012)  # closed or just ajar
     s.cylinder("lid", radius * 1.03, 0.015, (0, height + 0.01 + 0.0075 + lid_lift, 0))
     s.box("pedal", (0.08, 0.012, 0.06), (0, 0.02, radius + 0.03))
     return s
