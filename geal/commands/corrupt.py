@@ -65,8 +65,14 @@ def run(args) -> int:
                   f"{args.synth_format} format) to corrupt it")
             synth.generate(data, args.synth_objects, seed=args.seed, fmt=args.synth_format)
             source = f"geal-synth (generated: objects={args.synth_objects}, seed={args.seed}, format={args.synth_format})"
-        manifest = corrupt.write_suite(data, args.out, split=args.split, setting=args.setting, seed=args.seed,
-                                       kinds=kinds, levels=levels, source=source)
+        try:
+            manifest = corrupt.write_suite(data, args.out, split=args.split, setting=args.setting, seed=args.seed,
+                                           kinds=kinds, levels=levels, source=source)
+        except ValueError as error:
+            if source is not None and "no samples" in str(error):
+                raise ValueError(f"the generated geal-synth ({args.synth_objects} objects) has no {args.split} "
+                                 f"samples for setting {args.setting}: raise --synth-objects") from None
+            raise
         if args.gallery:
             from geal import pictures
 

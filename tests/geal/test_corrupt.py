@@ -280,3 +280,35 @@ def test_write_suite_piad(tmp_path):
                            progress=False)
     assert unseen["clean"]["objects"] == 1
     assert open_dataset(tmp_path / "unseen_c" / "jitter_1", "test")[0]["object_class"] == "bed"
+
+
+def test_cli_corrupt_with_data(tmp_path, capsys):
+    from geal.cli import main
+
+    src, out = tmp_path / "laso", tmp_path / "out"
+    make_laso(src)
+    code = main(["corrupt", "--data", str(src), "--out", str(out), "--seed", "2", "--kinds", "add_local", "scale",
+                 "--levels", "1", "4"])
+    assert code == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert sorted(manifest["sets"]) == ["add_local_1", "add_local_4", "scale_1", "scale_4"]
+    assert manifest["sets"]["add_local_4"]["points_min"] == 1000
+    assert "wrote 4 corrupted sets" in capsys.readouterr().out
+    assert main(["corrupt", "--data", str(src), "--out", str(out), "--kinds", "blur"]) == 2
+    assert "unknown corruption kind 'blur'" in capsys.readouterr().err
+    assert main(["corrupt", "--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+    assert "not found" in capsys.readouterr().err
+
+
+def test_cli_corrupt_defaults_to_geal_synth(tmp_path):
+    from geal.cli import main
+
+    out = tmp_path / "synth_c"
+    assert main(["corrupt", "--out", str(out), "--synth-objects", "40", "--kinds", "drop_global",
+                 "--levels", "2"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["source"].startswith("geal-synth") and manifest["format"] == "laso"
+    entry = manifest["sets"]["drop_global_2"]
+    assert entry["samples"] == manifest["clean"]["samples"] > 0
+    dataset = open_dataset(out / "drop_global_2", "test")
+    assert len(dataset) == entry["samples"] and dataset[0]["points"].shape[0] == 2048 - 768
