@@ -241,3 +241,29 @@ def test_bad_render_mode_is_a_clear_error():
         ref.rasterization(**s, render_mode="RGBD")
     with pytest.raises(ValueError, match="opacities"):
         ref.rasterization(**{**s, "opacities": s["opacities"][:2]})
+
+
+def tie_scene(dtype=torch.float64):
+    """Two Gaussians projecting exactly onto pixel (4, 4)'s centre with equal weights αT there.
+
+    Identity camera, cx = cy = 4.5: a mean (0, 0, z) lands on (4.5, 4.5) exactly, σ = 0, α = o.
+    Gaussian 1 is in front (o = 0.25, weight 0.25, T -> 0.75); Gaussian 0 behind has o = 1/3,
+    weight fl(1/3 · 0.75) = 0.25 exactly (float32 and float64). Top-K must list 1 (front) first.
+    """
+    return dict(
+        means=torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 1.0]], dtype=dtype),
+        quats=torch.tensor([[1.0, 0, 0, 0], [1.0, 0, 0, 0]], dtype=dtype),
+        scales=torch.tensor([[0.3, 0.3, 0.3], [0.15, 0.15, 0.15]], dtype=dtype),
+        opacities=torch.tensor([1.0 / 3.0, 0.25], dtype=dtype),
+        colors=torch.tensor([[1.0, 0, 0], [0, 1.0, 0]], dtype=dtype),
+        viewmats=torch.eye(4, dtype=dtype)[None],
+        Ks=torch.tensor([[[10.0, 0, 4.5], [0, 10.0, 4.5], [0, 0, 1]]], dtype=dtype),
+        width=9, height=9,
+    )
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_topk_exact_tie_keeps_front_most(dtype):
+    _, _, meta = ref.rasterization(**tie_scene(dtype), topk=2)
+    assert meta["topk_weights"][0, 4, 4].tolist() == [0.25, 0.25]
+    assert meta["topk_ids"][0, 4, 4].tolist() == [1, 0]

@@ -135,6 +135,19 @@ def test_channels(d):
     check_projection_meta(kernel, ref)
 
 
+# ------------------------------------------------------------------------------------ cameras
+
+
+@pytest.mark.parametrize("n_cams", [1, 5])
+def test_cameras(n_cams):
+    # Random positions, fx != fy, off-centre principal points, a non-square image.
+    scene = make_scene(n=24, n_cams=n_cams, width=26, height=15, seed=70 + n_cams)
+    kernel, ref = run_both(scene, render_mode="RGB+ED", topk=2)
+    check(kernel, ref)
+    check_projection_meta(kernel, ref)
+    torch.testing.assert_close(kernel["meta"]["topk_ids"], ref["meta"]["topk_ids"])
+
+
 # ------------------------------------------------------------------ modes x tiles x backgrounds
 
 
@@ -254,3 +267,48 @@ def test_given_covariances():
     kernel, ref = run_both(scene, grad_inputs=("means", "covars", "opacities", "colors", "backgrounds"),
                            render_mode="RGB+ED")
     check(kernel, ref)
+
+
+# ------------------------------------------------------------------------------- exact ties
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_topk_exact_tie_keeps_front_most(dtype):
+    # Two Gaussians land exactly on pixel (4, 4)'s centre (σ = 0, α = o): the front one (index 1,
+    # o = 0.25) weighs 0.25 and leaves T = 0.75; the back one (index 0, o = 1/3) weighs
+    # fl(1/3 · 0.75) = 0.25 too. Top-K must list the front-most first.
+    scene = dict(
+        means=torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 1.0]], dtype=dtype),
+        quats=torch.tensor([[1.0, 0, 0, 0], [1.0, 0, 0, 0]], dtype=dtype),
+        scales=torch.tensor([[0.3, 0.3, 0.3], [0.15, 0.15, 0.15]], dtype=dtype),
+        opacities=torch.tensor([1.0 / 3.0, 0.25], dtype=dtype),
+        colors=torch.tensor([[1.0, 0, 0], [0, 1.0, 0]], dtype=dtype),
+        viewmats=torch.eye(4, dtype=dtype)[None],
+        Ks=torch.tensor([[[10.0, 0, 4.5], [0, 10.0, 4.5], [0, 0, 1]]], dtype=dtype),
+        width=9, height=9,
+    )
+    for tile_size in (8, 16):
+        _, _, meta = geal_splat.rasterization(**scene, topk=2, tile_size=tile_size)
+        assert meta["topk_weights"][0, 4, 4].tolist() == [0.25, 0.25]
+        assert meta["topk_ids"][0, 4, 4].tolist() == [1, 0]
+        _, _, ref_meta = oracle.rasterization(**scene, topk=2)
+        torch.testing.assert_close(meta["topk_ids"], ref_meta["topk_ids"])
+
+
+def test_equal_depths_composite_in_index_order():
+    # Gaussians at exactly the same depth: the order (and so the render) is by index. Swapping the
+    # two must change the picture, and the kernel must follow the oracle in both orders.
+    scene = make_scene(n=2, n_cams=1, width=16, height=16, seed=60, backgrounds=False)
+    view = scene["viewmats"][0]
+    rot, tvec = view[:3, :3], view[:3, 3]
+    cam = torch.tensor([[0.05, 0.0, 2.0], [-0.05, 0.02, 2.0]], dtype=torch.float64)
+    scene["means"] = (cam - tvec) @ rot
+    scene["opacities"] = torch.tensor([0.9, 0.8], dtype=torch.float64)
+    scene["scales"] = torch.tensor([[0.2, 0.1, 0.15], [0.12, 0.2, 0.1]], dtype=torch.float64)
+    renders = []
+    for perm in ([0, 1], [1, 0]):
+        s = {**scene, **{k: scene[k][perm] for k in ("means", "quats", "scales", "opacities", "colors")}}
+        kernel, ref = run_both(s, render_mode="RGB+D")
+        check(kernel, ref)
+        renders.append(ref["render"])
+    assert (renders[0] - renders[1]).abs().max() > 1e-3
