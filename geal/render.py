@@ -256,23 +256,26 @@ def apply_colormap(values: Tensor, table: Tensor) -> Tensor:
     return table[low] * (1 - frac) + table[low + 1] * frac
 
 
-def render_depth(points: Tensor) -> tuple:
+def render_depth(points: Tensor, gaussians: dict = None) -> tuple:
     """Expected depth and coverage of the 12 views.
 
     Args:
         points: Tensor [B, N, 3].
+        gaussians: ``points_to_gaussians(points)`` when the caller already has it (saves the
+            neighbour search; the same holds for the functions below).
 
     Returns:
         (depth [B, 12, H, W] camera-space expected depth, alpha [B, 12, H, W] coverage in [0, 1]).
     """
-    gaussians = points_to_gaussians(points)
+    gaussians = _gaussians_for(points, gaussians)
     b, n, _ = gaussians["means"].shape
     dummy = gaussians["means"].new_zeros(b, n, 1)
     colors, alphas, _ = _rasterize(gaussians, dummy, render_mode="ED")
     return colors[..., 0], alphas[..., 0]
 
 
-def render_depth_images(points: Tensor, coverage_threshold: float = COVERAGE_THRESHOLD) -> Tensor:
+def render_depth_images(points: Tensor, coverage_threshold: float = COVERAGE_THRESHOLD,
+                        gaussians: dict = None) -> Tensor:
     """The 2D backbone's input: expected depth, normalised per object, viridis, ImageNet mean/std.
 
     Depth is normalised with the min and max over the covered pixels (alpha >= coverage_threshold,
@@ -285,12 +288,13 @@ def render_depth_images(points: Tensor, coverage_threshold: float = COVERAGE_THR
     Args:
         points: Tensor [B, N, 3] in any scale.
         coverage_threshold: alpha from which a pixel counts as covered by the object.
+        gaussians: optional precomputed ``points_to_gaussians(points)``.
 
     Returns:
         Tensor [B, 12, 3, 112, 112] float32. Background pixels hold (0 − mean) / std.
     """
     with torch.no_grad():
-        depth, alpha = render_depth(points)
+        depth, alpha = render_depth(points, gaussians)
         covered = alpha >= coverage_threshold  # [B, 12, H, W]
         inf = torch.tensor(float("inf"), device=depth.device)
         low = torch.where(covered, depth, inf).flatten(1).amin(dim=1)
@@ -306,7 +310,7 @@ def render_depth_images(points: Tensor, coverage_threshold: float = COVERAGE_THR
         return ((rgb - mean) / std).permute(0, 1, 4, 2, 3).contiguous()
 
 
-def render_point_values(points: Tensor, values: Tensor) -> Tensor:
+def render_point_values(points: Tensor, values: Tensor, gaussians: dict = None) -> Tensor:
     """Splat per-point values (masks with D = 1, features with D = 64) into the 12 views.
 
     Each pixel holds Σ αᵢ Tᵢ vᵢ over black: values in [0, 1] give images in [0, 1].
@@ -315,11 +319,12 @@ def render_point_values(points: Tensor, values: Tensor) -> Tensor:
     Args:
         points: Tensor [B, N, 3] in any scale.
         values: Tensor [B, N, D].
+        gaussians: optional precomputed ``points_to_gaussians(points)``.
 
     Returns:
         Tensor [B, 12, D, 112, 112].
     """
-    gaussians = points_to_gaussians(points)
+    gaussians = _gaussians_for(points, gaussians)
     b, n, _ = gaussians["means"].shape
     if not isinstance(values, Tensor) or values.ndim != 3 or values.shape[:2] != (b, n):
         shape = tuple(values.shape) if isinstance(values, Tensor) else type(values).__name__
@@ -330,7 +335,8 @@ def render_point_values(points: Tensor, values: Tensor) -> Tensor:
     return colors.permute(0, 1, 4, 2, 3)
 
 
-def map_to_points(points: Tensor, images: Tensor, topk: int = DEFAULT_TOPK, return_weights: bool = False):
+def map_to_points(points: Tensor, images: Tensor, topk: int = DEFAULT_TOPK, return_weights: bool = False,
+                  gaussians: dict = None):
     """Take per-view images back to the points: each pixel's top-K contributors receive its value.
 
     Point j gets Σ_pixels w_jp · image_p / Σ_pixels w_jp, where w_jp = αT of point j at pixel p if j
@@ -342,11 +348,12 @@ def map_to_points(points: Tensor, images: Tensor, topk: int = DEFAULT_TOPK, retu
         images: Tensor [B, 12, D, H, W] with H = W = 112.
         topk: contributors per pixel.
         return_weights: also return the total weight per point.
+        gaussians: optional precomputed ``points_to_gaussians(points)``.
 
     Returns:
         Tensor [B, N, D] (and, with return_weights, Tensor [B, N] of total weights; 0 = unseen).
     """
-    gaussians = points_to_gaussians(points)
+    gaussians = _gaussians_for(points, gaussians)
     b, n, _ = gaussians["means"].shape
     expected = (b, NUM_VIEWS, IMAGE_SIZE, IMAGE_SIZE)
     if not isinstance(images, Tensor) or images.ndim != 5 or (images.shape[0], images.shape[1], *images.shape[3:]) != expected:
@@ -400,6 +407,19 @@ def render_views(points: Tensor, colors: Tensor, normalize: bool = True, max_sig
         out, alpha, _ = _rasterize(gaussians, colors.to(gaussians["means"].dtype), render_mode="RGB+ED",
                                    image_size=image_size, views=views)
     return out[..., :-1].permute(0, 1, 4, 2, 3), out[..., -1], alpha[..., 0]
+
+
+def _gaussians_for(points, gaussians):
+    if gaussians is None:
+        return points_to_gaussians(points)
+    missing = [k for k in ("means", "quats", "scales", "opacities") if k not in gaussians]
+    if missing:
+        raise ValueError(f"gaussians must be a points_to_gaussians(...) dict; missing {', '.join(missing)}")
+    expected = tuple(_check_points(points).shape)
+    if tuple(gaussians["means"].shape) != expected:
+        raise ValueError(f"gaussians were made for clouds of shape {tuple(gaussians['means'].shape)}, "
+                         f"not these points {expected}")
+    return gaussians
 
 
 def _check_points(points) -> Tensor:

@@ -222,3 +222,13 @@ def test_bad_values_and_images_raise():
         render.render_point_values(pts, torch.zeros(1, 49, 1))
     with pytest.raises(ValueError, match="images must be a Tensor"):
         render.map_to_points(pts, torch.zeros(1, 12, 1, 64, 64))
+
+
+def test_precomputed_gaussians_give_the_same_renders():
+    pts = sphere_cloud(300)[None]
+    g = render.points_to_gaussians(pts)
+    vals = torch.rand(1, 300, 1, generator=torch.Generator().manual_seed(4))
+    torch.testing.assert_close(render.render_point_values(pts, vals, gaussians=g), render.render_point_values(pts, vals))
+    torch.testing.assert_close(render.render_depth_images(pts, gaussians=g), render.render_depth_images(pts))
+    with pytest.raises(ValueError, match="gaussians were made for"):
+        render.render_point_values(sphere_cloud(200)[None], torch.zeros(1, 200, 1), gaussians=g)
