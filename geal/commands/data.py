@@ -17,6 +17,9 @@ def add_parser(subparsers):
     synth.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     synth.add_argument("--format", choices=("laso", "piad"), default="laso",
                        help="file format: laso (pickles + question CSV, default) or piad (point files)")
+    synth.add_argument("--workers", type=int, default=None,
+                       help="processes building objects (default: one per CPU, at most 4, from 200 "
+                            "objects on); the output does not depend on it")
     synth.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     synth.set_defaults(func=run)
 
@@ -42,7 +45,8 @@ def _run_synth(args) -> int:
     from geal.data.synth import generate
 
     start = time.perf_counter()
-    out = generate(args.out, args.objects, seed=args.seed, fmt=args.format, progress=not args.no_progress)
+    out = generate(args.out, args.objects, seed=args.seed, fmt=args.format, progress=not args.no_progress,
+                   workers=args.workers)
     print(f"wrote geal-synth ({args.objects} objects, seed {args.seed}, {args.format} format) to {out} "
           f"in {time.perf_counter() - start:.1f} s")
     return 0

@@ -1,4 +1,6 @@
 """open_dataset / collate_samples: the sample contract, format detection, splits, question rules."""
+import functools
+
 import numpy as np
 import pytest
 import torch
@@ -7,7 +9,14 @@ from geal.data import (LASO_UNSEEN_PAIRS, PIAD_UNSEEN_CLASSES, collate_samples, 
                        open_dataset, read_question_csv, write_laso_split)
 from geal.data.synth import generate
 
-NUM_OBJECTS = 57  # three instances of each of the 19 classes: one per split
+NUM_OBJECTS = 45  # two instances of each class (train, test), three (+ val) of the first seven
+
+
+@functools.lru_cache(maxsize=None)
+def cached(root, split, setting="seen"):
+    """An evaluation dataset of a fixture folder, read once (reading is the slow part); only for
+    tests that neither change the folder nor the dataset."""
+    return open_dataset(root, split, setting)
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +31,7 @@ def piad_root(tmp_path_factory):
 
 def test_sample_contract(laso_root, piad_root):
     for root in (laso_root, piad_root):
-        dataset = open_dataset(root, "train")
+        dataset = cached(root, "train")
         sample = dataset[0]
         assert set(sample) == {"points", "mask", "question", "object_class", "affordance", "shape_id"}
         points, mask = sample["points"], sample["mask"]
@@ -40,7 +49,7 @@ def test_sample_contract(laso_root, piad_root):
 def test_laso_and_piad_copies_give_the_same_samples(laso_root, piad_root):
     assert detect_format(laso_root) == "laso" and detect_format(piad_root) == "piad"
     for split in ("train", "val", "test"):
-        laso, piad = open_dataset(laso_root, split), open_dataset(piad_root, split)
+        laso, piad = cached(laso_root, split), cached(piad_root, split)
         key = lambda d: {(s[0], s[1], s[2]): s[3] for s in d.entries}  # noqa: E731
         laso_entries, piad_entries = key(laso), key(piad)
         assert set(laso_entries) == set(piad_entries)
@@ -51,7 +60,7 @@ def test_laso_and_piad_copies_give_the_same_samples(laso_root, piad_root):
 
 
 def test_collate(laso_root):
-    dataset = open_dataset(laso_root, "test")
+    dataset = cached(laso_root, "test")
     batch = collate_samples([dataset[i] for i in range(4)])
     assert batch["points"].shape == (4, 2048, 3) and batch["mask"].shape == (4, 2048)
     assert batch["question"] == [dataset[i]["question"] for i in range(4)]
@@ -65,7 +74,7 @@ def test_collate(laso_root):
 
 def test_question_rules(laso_root):
     table = read_question_csv(laso_root / "Affordance-Question.csv")
-    evaluation = open_dataset(laso_root, "train", training=False)
+    evaluation = cached(laso_root, "train")
     training = open_dataset(laso_root, "train", training=True, seed=1)
     drawn = set()
     for index in range(len(training)):
@@ -105,27 +114,27 @@ def _pairs(dataset):
 
 
 def test_laso_unseen_split(laso_root):
-    seen_test = open_dataset(laso_root, "test")
+    seen_test = cached(laso_root, "test")
     for split in ("train", "val"):
-        pairs = _pairs(open_dataset(laso_root, split, "unseen"))
+        pairs = _pairs(cached(laso_root, split, "unseen"))
         assert pairs and not pairs & LASO_UNSEEN_PAIRS
-        assert _pairs(open_dataset(laso_root, split)) & LASO_UNSEEN_PAIRS  # only the filter removed them
-    unseen_test = open_dataset(laso_root, "test", "unseen")
+        assert _pairs(cached(laso_root, split)) & LASO_UNSEEN_PAIRS  # only the filter removed them
+    unseen_test = cached(laso_root, "test", "unseen")
     assert _pairs(unseen_test) <= LASO_UNSEEN_PAIRS
     assert len(unseen_test) == sum((e[1], e[2]) in LASO_UNSEEN_PAIRS for e in seen_test.entries)
 
 
 def test_piad_unseen_split(piad_root):
     for split in ("train", "val"):
-        classes = set(open_dataset(piad_root, split, "unseen").object_classes)
+        classes = set(cached(piad_root, split, "unseen").object_classes)
         assert classes and not classes & set(PIAD_UNSEEN_CLASSES)
-    test_classes = set(open_dataset(piad_root, "test", "unseen").object_classes)
+    test_classes = set(cached(piad_root, "test", "unseen").object_classes)
     assert test_classes and test_classes <= set(PIAD_UNSEEN_CLASSES)
 
 
 def test_instances_disjoint_across_splits(laso_root, piad_root):
     for root in (laso_root, piad_root):
-        ids = {split: set(open_dataset(root, split).clouds) for split in ("train", "val", "test")}
+        ids = {split: set(cached(root, split).clouds) for split in ("train", "val", "test")}
         assert ids["train"] and ids["val"] and ids["test"]
         assert not ids["train"] & ids["val"] and not ids["train"] & ids["test"] and not ids["val"] & ids["test"]
 

@@ -7,6 +7,7 @@ import pytest
 from geal.cli import main
 from geal.data import LASO_UNSEEN_PAIRS, OBJECT_CLASSES, PIAD_AFFORDANCES, PIAD_UNSEEN_CLASSES, open_dataset
 from geal.data.synth import AFFORDANCE_PARTS, SYNTH_CLASSES, generate, make_object, object_split, synth_pairs
+from geal.data.synth.generate import piad_number
 from geal.data.synth.labels import soft_scores
 
 
@@ -120,15 +121,34 @@ def test_generate_is_deterministic_and_split_by_instance(tmp_path):
     cycle = [object_split(i * len(SYNTH_CLASSES)) for i in range(10)]
     assert cycle.count("train") == 7 and cycle.count("val") == 1 and cycle.count("test") == 2
     assert set(cycle[:3]) == {"train", "val", "test"}
+    # worker processes change nothing
+    parallel = generate(tmp_path / "p", 24, seed=4, progress=False, workers=2)
+    for name in ("anno_test.pkl", "objects_test.pkl", "anno_train.pkl"):
+        assert (parallel / name).read_bytes() == (first / name).read_bytes()
+    # a smaller run into the same folder replaces the old one; a foreign folder is refused
+    generate(first, 5, seed=4, progress=False)
+    assert len(open_dataset(first, "train").clouds) == 5
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not empty"):
+        generate(tmp_path / "foreign", 3, progress=False)
     with pytest.raises(ValueError, match="fmt must be one of"):
         generate(tmp_path / "c", 3, fmt="ply")
     with pytest.raises(ValueError, match="num_objects must be >= 1"):
         generate(tmp_path / "c", 0)
 
 
+def test_piad_numbering_matches_sequential_order():
+    seen = {}
+    for index in range(200):
+        key = (SYNTH_CLASSES[index % len(SYNTH_CLASSES)], object_split(index))
+        seen[key] = seen.get(key, 0) + 1
+        assert piad_number(index) == seen[key]
+
+
 def test_cli_synth_and_info(tmp_path, capsys):
     assert main(["data", "synth", "--out", str(tmp_path / "piad"), "--objects", "20", "--seed", "2",
-                 "--format", "piad", "--no-progress"]) == 0
+                 "--format", "piad", "--no-progress", "--workers", "2"]) == 0
     assert sorted(p.name for p in (tmp_path / "piad").iterdir()) == ["Affordance-Question.csv", "Seen",
                                                                       "Unseen", "geal_synth.json"]
     assert len(open_dataset(tmp_path / "piad", "train")) > 0

@@ -10,6 +10,7 @@ The unseen settings filter these (geal.data.splits): LASO-style held-out pairs, 
 held-out classes.
 """
 import json
+import multiprocessing
 import os
 import shutil
 from pathlib import Path
@@ -75,24 +76,28 @@ def _piad_record(obj: dict) -> dict:
             "points": obj["points"], "scores": scores}
 
 
-def _write_piad(out_dir: Path, objects: dict, progress: bool) -> None:
+def piad_number(index: int) -> int:
+    """1-based file number of object ``index`` among the objects of its class and split.
+
+    Computed from the index alone (the split cycle is fixed), so workers can name files
+    independently and a Seen/ file and its Unseen/ twin share the number.
+    """
+    instance = index // len(SYNTH_CLASSES)
+    split = SPLIT_CYCLE[instance % len(SPLIT_CYCLE)]
+    full_cycles, position = divmod(instance, len(SPLIT_CYCLE))
+    return 1 + full_cycles * SPLIT_CYCLE.count(split) + SPLIT_CYCLE[:position].count(split)
+
+
+def _write_piad_object(out_dir: Path, index: int, obj: dict) -> None:
     """Seen/ gets every object; Unseen/ the same files minus the held-out classes in train/val and
-    only them in test. Files are numbered per class in object order, so an Unseen/ file is exactly
-    its Seen/ twin: it is hard-linked (copied where links fail) instead of formatted twice."""
-    total = sum(len(objs) for objs in objects.values())
-    with tqdm(total=total, desc="writing PIAD files", unit="file", disable=not progress) as bar:
-        for split in SPLITS:
-            counters = {}
-            for obj in objects[split]:
-                object_class = obj["object_class"]
-                counters[object_class] = counters.get(object_class, 0) + 1
-                seen_path = piad_file_path(out_dir, split, object_class, counters[object_class], "seen")
-                record = _piad_record(obj)
-                write_piad_file(seen_path, record["shape_id"], object_class, record["points"], record["scores"])
-                if piad_keeps(object_class, split, "unseen"):
-                    _link_or_copy(seen_path, piad_file_path(out_dir, split, object_class,
-                                                            counters[object_class], "unseen"))
-                bar.update(1)
+    only them in test. An Unseen/ file is exactly its Seen/ twin, so it is hard-linked (copied where
+    links fail) instead of formatted twice."""
+    split, object_class, number = obj["split"], obj["object_class"], piad_number(index)
+    seen_path = piad_file_path(out_dir, split, object_class, number, "seen")
+    record = _piad_record(obj)
+    write_piad_file(seen_path, record["shape_id"], object_class, record["points"], record["scores"])
+    if piad_keeps(object_class, split, "unseen"):
+        _link_or_copy(seen_path, piad_file_path(out_dir, split, object_class, number, "unseen"))
 
 
 def _link_or_copy(source: Path, target: Path) -> None:
@@ -107,30 +112,78 @@ def _link_or_copy(source: Path, target: Path) -> None:
     os.replace(temporary, target)
 
 
-def generate(out_dir, num_objects: int, seed: int = 0, fmt: str = "laso", progress: bool = True) -> Path:
+def _build(job):
+    """Worker: build object ``index``; in PIAD format also write its files and return only what the
+    manifest needs (sending 2,048 x 20 floats back would cost more than the writing)."""
+    index, seed, fmt, out_dir = job
+    obj = make_object(index, seed)
+    if fmt == "piad":
+        _write_piad_object(Path(out_dir), index, obj)
+        return {key: obj[key] for key in ("shape_id", "object_class", "split")} | {"masks": dict.fromkeys(obj["masks"])}
+    return {key: obj[key] for key in ("shape_id", "object_class", "split", "points", "masks")}
+
+
+def _clear_previous(out_dir: Path) -> None:
+    """Remove the outputs of an earlier geal-synth run (a smaller run must not leave extra files);
+    refuse to write into a non-empty folder that geal-synth did not make."""
+    entries = [entry for entry in out_dir.iterdir() if not entry.name.startswith(".")]
+    if not entries:
+        return
+    if not (out_dir / MANIFEST).is_file():
+        raise ValueError(f"--out {out_dir} is not empty and holds no {MANIFEST}: choose an empty or new "
+                         "folder (geal-synth replaces only folders it wrote)")
+    for entry in entries:
+        if entry.name in ("Seen", "Unseen"):
+            shutil.rmtree(entry)
+        elif entry.name.startswith(("anno_", "objects_")) and entry.suffix == ".pkl":
+            entry.unlink()
+    (out_dir / MANIFEST).unlink()
+
+
+def generate(out_dir, num_objects: int, seed: int = 0, fmt: str = "laso", progress: bool = True,
+             workers=None) -> Path:
     """Write geal-synth to ``out_dir`` in LASO or PIAD format (readable by geal.data.open_dataset).
 
     Args:
-        out_dir: destination folder (created; files of a previous run are replaced).
+        out_dir: destination folder: new, empty, or an earlier geal-synth folder (replaced).
         num_objects: number of objects (>= 1); split by instance into train/val/test.
         seed: everything is a function of (seed, object index).
         fmt: "laso" (anno_/objects_ pickles + Affordance-Question.csv) or "piad" (Seen/ and Unseen/
             folders of point files + the question CSV).
         progress: show tqdm bars.
+        workers: processes building objects; None = one per CPU (at most 4) from 200 objects on,
+            else 1. The output does not depend on it.
 
     Returns:
         ``out_dir`` as a Path.
     """
     if fmt not in FORMATS:
         raise ValueError(f"fmt must be one of {', '.join(FORMATS)}, got {fmt!r}")
-    if int(num_objects) < 1:
+    num_objects = int(num_objects)
+    if num_objects < 1:
         raise ValueError(f"num_objects must be >= 1, got {num_objects}")
+    if workers is None:
+        workers = min(os.cpu_count() or 1, 4) if num_objects >= 200 else 1
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    _clear_previous(out_dir)
+
+    jobs = [(index, int(seed), fmt, str(out_dir)) for index in range(num_objects)]
     objects = {split: [] for split in SPLITS}
-    for index in tqdm(range(int(num_objects)), desc="geal-synth objects", unit="obj", disable=not progress):
-        obj = make_object(index, seed)
-        objects[obj["split"]].append(obj)
+    description = "geal-synth objects" + (" (writing PIAD files)" if fmt == "piad" else "")
+    with tqdm(total=num_objects, desc=description, unit="obj", disable=not progress) as bar:
+        if workers == 1:
+            results = map(_build, jobs)
+            for obj in results:
+                objects[obj["split"]].append(obj)
+                bar.update(1)
+        else:
+            with multiprocessing.get_context("fork" if os.name == "posix" else "spawn").Pool(workers) as pool:
+                for obj in pool.imap(_build, jobs, chunksize=8):  # ordered: same output as 1 worker
+                    objects[obj["split"]].append(obj)
+                    bar.update(1)
 
     counts = {split: {"objects": len(objs), "samples": sum(len(o["masks"]) for o in objs)}
               for split, objs in objects.items()}
@@ -140,8 +193,6 @@ def generate(out_dir, num_objects: int, seed: int = 0, fmt: str = "laso", progre
                             "affordance": affordance, "mask": mask}
                            for o in objects[split] for affordance, mask in o["masks"].items()]
             write_laso_split(out_dir, split, annotations, {o["shape_id"]: o["points"] for o in objects[split]})
-    else:
-        _write_piad(out_dir, objects, progress)
     write_question_csv(out_dir / QUESTION_CSV, {pair: template_questions(*pair) for pair in synth_pairs()})
     manifest = {"dataset": "geal-synth", "format": fmt, "seed": int(seed), "num_objects": int(num_objects),
                 "points_per_object": POINTS_PER_OBJECT, "classes": list(SYNTH_CLASSES),
