@@ -170,6 +170,9 @@ def three_nn_weights(target_xyz: Tensor, source_xyz: Tensor, eps: float = 1e-8) 
     _check_points("source_xyz", source_xyz)
     k = min(3, source_xyz.shape[1])
     d2 = square_distance(target_xyz.float(), source_xyz.float())  # [B, N, S]
-    d2, idx = d2.topk(k, dim=2, largest=False)
-    inv = 1.0 / (d2.sqrt() + eps)
+    idx = d2.topk(k, dim=2, largest=False).indices
+    # Recompute the k chosen distances exactly from coordinates: the expanded |a|^2-2ab+|b|^2 form
+    # loses ~1e-7 absolute, which would give a coincident point a weight well below 1.
+    diff = target_xyz.float().unsqueeze(2) - gather_points(source_xyz.float(), idx)  # [B, N, k, 3]
+    inv = 1.0 / (diff.square().sum(-1).sqrt() + eps)
     return idx, inv / inv.sum(dim=2, keepdim=True)

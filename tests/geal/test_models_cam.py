@@ -1,0 +1,67 @@
+"""CAM: 3D features splatted with geal.render vs up-sampled 2D features, covered pixels only."""
+import pytest
+import torch
+
+from geal.models.cam import CAM, ImageUpsampler, PointProjection
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
+    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _cloud(B=2, N=150, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    p = torch.randn(B, N, 3, generator=g)
+    return p / p.norm(dim=-1, keepdim=True).amax(1, keepdim=True)
+
+
+def test_projections_shapes_and_non_collapsing_norm():
+    proj = PointProjection(32, (16, 8)).train()
+    out = proj(torch.randn(2, 100, 32))
+    assert out.shape == (2, 100, 8)
+    # non-affine BatchNorm at the end: unit variance per channel, cannot shrink to a constant
+    assert torch.allclose(out.transpose(0, 2).reshape(8, -1).std(1), torch.ones(8), atol=0.05)
+    up = ImageUpsampler(32, (16, 8, 8), image_size=112)
+    assert up(torch.randn(3, 32, 14, 14)).shape == (3, 8, 112, 112)
+    assert up(torch.randn(3, 32, 8, 8)).shape == (3, 8, 112, 112)  # DINOv2 grid: resized
+
+
+def test_cam_loss_gradients_on_both_sides():
+    torch.manual_seed(0)
+    cam = CAM(point_dim=32, image_dim=24, dims=(16, 8), up_channels=(16, 8, 8), image_size=112)
+    pts = _cloud()
+    feats = torch.randn(2, 150, 32, requires_grad=True)
+    grid = torch.randn(24, 24, 14, 14, requires_grad=True)
+    loss = cam(pts, feats, grid)
+    assert loss.dim() == 0 and torch.isfinite(loss) and loss.item() > 0
+    loss.backward()
+    assert feats.grad is not None and float(feats.grad.abs().sum()) > 0
+    assert grid.grad is not None and float(grid.grad.abs().sum()) > 0
+    assert all(p.grad is not None for p in cam.parameters() if p.requires_grad)
+
+
+def test_cam_ignores_background_pixels():
+    torch.manual_seed(0)
+    cam = CAM(point_dim=8, image_dim=8, dims=(8, 4), up_channels=(4, 4, 4), image_size=112).eval()
+    pts = _cloud()
+    feats = torch.randn(2, 150, 8)
+    grid = torch.randn(24, 8, 14, 14)
+    base = cam(pts, feats, grid)
+    from geal.render import render_point_values
+    coverage = render_point_values(pts, torch.ones(2, 150, 1))[:, :, 0]  # [B, 12, H, W]
+    background = coverage <= 0.5
+    assert background.any() and (~background).any()
+    # changing what the up-sampler produces only on background pixels leaves the loss unchanged
+    orig = cam.upsampler.forward
+
+    def shifted(g):
+        out = orig(g)
+        return out + 50.0 * background.reshape(24, 1, 112, 112).to(out.dtype)
+    cam.upsampler.forward = shifted
+    assert torch.allclose(cam(pts, feats, grid), base, rtol=1e-5)

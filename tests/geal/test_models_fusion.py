@@ -1,0 +1,91 @@
+"""GAFM (noisy gate, uniform start), text-visual alignment and the dynamic-kernel decoder."""
+import pytest
+import torch
+
+from geal.models.decoder import DynamicKernelDecoder
+from geal.models.fusion import GAFM, GranularityGate, TextVisualAlignment
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
+    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _levels(B=2, M=10, D=16, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(B, M, D, generator=g) for _ in range(3)]
+
+
+def test_gafm_starts_uniform_and_fuses_as_the_mean():
+    gafm = GAFM(16).eval()
+    levels = _levels()
+    fused, w = gafm(levels)
+    assert torch.allclose(w, torch.full((2, 3), 1 / 3))
+    assert torch.allclose(fused, sum(levels) / 3, atol=1e-6)
+
+
+def test_gafm_noise_only_in_training_with_spec_sigma():
+    gate = GranularityGate(16, 3, min_noise=0.01)
+    levels = _levels()
+    gate.eval()
+    assert torch.equal(gate(levels), gate(levels))
+    gate.train()
+    torch.manual_seed(0)
+    w1 = gate(levels)
+    w2 = gate(levels)
+    assert not torch.allclose(w1, w2)
+    assert torch.allclose(w1.sum(-1), torch.ones(2))
+    # sigma = softplus(0) + 0.01 at init: the logit noise has that std
+    torch.manual_seed(1)
+    with torch.no_grad():
+        many = [gate(levels).log() for _ in range(200)]
+    logits = torch.stack(many)  # log-softmax = logits - logsumexp; differences remove the constant
+    diffs = (logits[..., 0] - logits[..., 1]).flatten()
+    sigma = torch.nn.functional.softplus(torch.zeros(())) + 0.01
+    assert abs(float(diffs.std()) - float(sigma) * 2 ** 0.5) < 0.12
+
+
+def test_gafm_gradients_reach_the_gate():
+    gafm = GAFM(16).train()
+    levels = [l.requires_grad_(True) for l in _levels()]
+    fused, w = gafm(levels)
+    (fused * torch.arange(16.0)).sum().backward()
+    assert gafm.gate.gate.weight.grad is not None and float(gafm.gate.gate.weight.grad.abs().sum()) > 0
+    assert all(l.grad is not None for l in levels)
+
+
+def test_alignment_shapes_mask_and_text_conditioning():
+    torch.manual_seed(0)
+    align = TextVisualAlignment(dim=32, heads=4, ffn_dim=64, num_tokens=6, token_hidden=8,
+                                channel_hidden=16, dropout=0.0).eval()
+    text = torch.randn(2, 6, 32)
+    mask = torch.tensor([[1, 1, 1, 0, 0, 0], [1, 1, 1, 1, 1, 1]], dtype=torch.bool)
+    visual = torch.randn(2, 20, 32, requires_grad=True)
+    out = align(text, mask, visual)
+    assert out.shape == (2, 20, 32)
+    # padded tokens carry nothing: changing them leaves the output unchanged
+    text2 = text.clone()
+    text2[0, 3:] = 100.0
+    assert torch.allclose(align(text2, mask, visual)[0], out[0], atol=1e-5)
+    # different text, different visual features
+    assert not torch.allclose(align(torch.randn(2, 6, 32), mask, visual), out)
+    out.sum().backward()
+    assert visual.grad is not None and all(p.grad is not None for p in align.parameters())
+
+
+def test_decoder_dynamic_kernels_formula():
+    torch.manual_seed(0)
+    dec = DynamicKernelDecoder(dim=16, heads=4, ffn_dim=32, num_layers=1, dropout=0.0).eval()
+    text = torch.randn(2, 5, 16)
+    mask = torch.tensor([[1, 1, 0, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool)
+    visual = torch.randn(2, 7, 16)
+    logits = dec(text, mask, visual)
+    assert logits.shape == (2, 7)
+    kernels = dec.decoder(text, visual, tgt_key_padding_mask=~mask)
+    expect0 = (visual[0] @ kernels[0, :2].t()).mean(-1) / 4.0  # mean over the 2 valid tokens / sqrt(16)
+    assert torch.allclose(logits[0], expect0, atol=1e-5)

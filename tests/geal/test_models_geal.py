@@ -1,0 +1,208 @@
+"""The GEAL model: config round trip, both branches, CAM, stages, caching contract, training steps."""
+import pytest
+import torch
+
+from geal.models import GEAL, GEALConfig, losses
+from geal.models.geal import PROMPT_2D
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
+    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+N = 128
+
+
+def tiny_config(**overrides):
+    base = dict(feature_dim=32, attention_heads=4, decoder_heads=4, ffn_dim=64, decoder_ffn_dim=64,
+                mixer_token_hidden=8, mixer_channel_hidden=32, fp3_mlp=(64, 64), fp2_mlp=(64, 64),
+                fp1_mlp=(64, 64), cam_dims=(16, 8), cam_up_channels=(8, 8, 8), dropout=0.0, grid2d=7)
+    base.update(overrides)
+    return GEALConfig.small(N, **base)
+
+
+def cloud(B=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    p = torch.randn(B, N, 3, generator=g)
+    return p / p.norm(dim=-1, keepdim=True).amax(1, keepdim=True)
+
+
+QUESTIONS = ["Where would you grasp this mug?", "Which part can support a person sitting?"]
+CLASSES = ["mug", "chair"]
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return GEAL(tiny_config())
+
+
+def test_config_round_trip_and_validation():
+    c = tiny_config()
+    d = c.to_dict()
+    assert isinstance(d["sa1_mlps"], list) and GEALConfig.from_dict(d) == c
+    with pytest.raises(ValueError, match="unknown GEALConfig keys"):
+        GEALConfig.from_dict({"sa1_npoints": 3})
+    with pytest.raises(ValueError, match="use_cam"):
+        GEALConfig(use_2d=False, use_cam=True)
+    with pytest.raises(ValueError, match="sa1_npoint"):
+        GEALConfig(num_points=100)
+    default = GEALConfig()
+    assert (default.num_points, default.feature_dim, default.text_max_tokens, default.image_size) == (2048, 512, 40, 112)
+    assert (default.text_encoder, default.backbone, default.use_2d, default.use_cam, default.use_gafm) == \
+        ("minilm", "mobilenet_v2", True, True, True)
+
+
+def test_all_branches_shapes_ranges_and_uniform_gafm(model):
+    model.eval()
+    pts = cloud()
+    with torch.no_grad():
+        out = model(pts, QUESTIONS, CLASSES, branches=("2d", "3d"))
+    assert out["score3d"].shape == (2, N) and out["score2d"].shape == (2, 12, 112, 112)
+    for key in ("score3d", "score2d"):
+        assert ((out[key] >= 0) & (out[key] <= 1)).all()
+    assert out["cam_loss"].dim() == 0 and torch.isfinite(out["cam_loss"])
+    assert torch.allclose(out["gafm3d"], torch.full((2, 3), 1 / 3))
+    assert torch.allclose(out["gafm2d"], torch.full((24, 3), 1 / 3))
+    only3d = model(pts, QUESTIONS, CLASSES)
+    assert set(only3d) == {"score3d", "gafm3d"}
+    assert torch.allclose(only3d["score3d"], out["score3d"], atol=1e-6)
+    # the question matters
+    other = model(pts, ["Where can this be opened?"] * 2, CLASSES)["score3d"]
+    assert not torch.allclose(other, out["score3d"])
+
+
+def test_cached_backbone_features_give_the_same_output(model):
+    model.eval()
+    pts = cloud(seed=1)
+    feats = model.backbone_features(pts)
+    assert [tuple(f.shape) for f in feats] == [(24, 32, 14, 14), (24, 96, 7, 7), (24, 1280, 4, 4)]
+    with torch.no_grad():
+        a = model(pts, QUESTIONS, CLASSES, branches=("2d",))["score2d"]
+        b = model(pts, QUESTIONS, CLASSES, branches=("2d",), backbone_features=feats)["score2d"]
+    assert torch.allclose(a, b, atol=1e-6)
+    key = model.cache_key()
+    assert isinstance(key, str) and len(key) >= 16 and key == GEAL(tiny_config(feature_dim=64)).cache_key()
+    with pytest.raises(ValueError, match="backbone_features"):
+        model(pts, QUESTIONS, CLASSES, branches=("2d",), backbone_features=feats[:2])
+
+
+def test_prompts_follow_spec(model):
+    from geal.render import camera_rig
+    prompts = model.view_prompts(["Q?"], ["mug"])
+    views = camera_rig().view_names
+    assert len(prompts) == 12
+    assert prompts[0] == PROMPT_2D.format(object="mug", view=views[0], question="Q?")
+    assert prompts[4] == "This is a depth map of a mug viewed from the front. Q?"
+
+
+def _trainable_names(model):
+    return {n for n, p in model.named_parameters() if p.requires_grad}
+
+
+def test_set_stage_freezes_what_it_should(model):
+    params1 = model.set_stage(1)
+    names = _trainable_names(model)
+    assert {id(p) for p in params1} == {id(p) for p in model.parameters() if p.requires_grad}
+    assert any(n.startswith("decoder2d.") for n in names) and any(n.startswith("align2d.") for n in names)
+    assert not any(n.startswith(("pointnet.", "decoder3d.", "align3d.", "cam.", "backbone.")) for n in names)
+    assert not any(n.startswith("text_encoder.") for n in names)  # text_finetune=False
+    model.train()
+    assert model.decoder2d.training and not model.backbone.training and not model.pointnet.training
+
+    model.set_stage(2)
+    names = _trainable_names(model)
+    assert any(n.startswith("pointnet.") for n in names) and any(n.startswith("cam.upsampler.") for n in names)
+    assert any(n.startswith("cam.point_projection.") for n in names)
+    assert not any(n.startswith(("decoder2d.", "align2d.", "level_proj2d.", "gafm2d.", "backbone.")) for n in names)
+    model.train()
+    assert model.pointnet.training and model.cam.training
+    assert not model.decoder2d.training and not model.gafm2d.training and not model.backbone.training
+    with pytest.raises(ValueError, match="stage"):
+        model.set_stage(3)
+
+
+def test_stage_gradients_reach_the_trained_modules(model):
+    pts = cloud()
+    model.set_stage(2)
+    model.train()
+    model.zero_grad(set_to_none=True)
+    out = model(pts, QUESTIONS, CLASSES, branches=("3d", "cam"))
+    assert "score2d" not in out
+    (losses.affordance_loss(out["score3d"], torch.rand(2, N)) + 0.1 * out["cam_loss"]).backward()
+    for name in ("pointnet", "decoder3d", "align3d", "gafm3d", "text_proj3d", "cam"):
+        grads = [p.grad for p in getattr(model, name).parameters() if p.requires_grad]
+        assert grads and all(g is not None for g in grads), name
+    assert all(p.grad is None for p in model.decoder2d.parameters())
+    assert float(model.cam.upsampler.net[0].weight.grad.abs().sum()) > 0
+
+    model.set_stage(1)
+    model.train()
+    model.zero_grad(set_to_none=True)
+    out = model(pts, QUESTIONS, CLASSES, branches=("2d",))
+    losses.affordance_loss(out["score2d"], torch.rand_like(out["score2d"])).backward()
+    for name in ("decoder2d", "align2d", "level_proj2d", "text_proj2d"):
+        grads = [p.grad for p in getattr(model, name).parameters()]
+        assert all(g is not None for g in grads), name
+    assert all(p.grad is None for p in model.backbone.parameters())
+
+
+def test_checkpoint_holds_the_cam_upsampler(model):
+    keys = model.state_dict().keys()
+    assert any(k.startswith("cam.upsampler.") for k in keys)
+    assert any(k.startswith("cam.point_projection.") for k in keys)
+    clone = GEAL(tiny_config())
+    clone.load_state_dict(model.state_dict(), strict=True)
+
+
+def test_a_few_steps_reduce_the_loss():
+    torch.manual_seed(0)
+    m = GEAL(tiny_config(use_2d=False, use_cam=False))
+    params = m.set_stage(2)
+    m.train()
+    opt = torch.optim.Adam(params, lr=3e-3)
+    pts = cloud()
+    target = (pts[..., 1] > 0).float()  # upper half affords
+    history = []
+    for _ in range(15):
+        opt.zero_grad()
+        loss = losses.affordance_loss(m(pts, QUESTIONS, CLASSES)["score3d"], target)
+        loss.backward()
+        opt.step()
+        history.append(loss.item())
+    # training-mode losses (BatchNorm running statistics need far more steps than this to settle)
+    assert min(history[-3:]) < 0.7 * history[0], history
+
+
+def test_ablations_build_what_they_say():
+    m = GEAL(tiny_config(use_2d=False, use_cam=False, use_gafm=False))
+    assert m.backbone is None and m.cam is None and m.gafm3d is None
+    out = m(cloud(), QUESTIONS, CLASSES)
+    assert set(out) == {"score3d"}
+    with pytest.raises(ValueError, match="use_2d"):
+        m(cloud(), QUESTIONS, CLASSES, branches=("2d",))
+    with pytest.raises(ValueError, match="use_2d"):
+        m.set_stage(1)
+
+
+def test_bad_inputs_are_clear_errors(model):
+    pts = cloud()
+    bad = pts.clone()
+    bad[0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        model(bad, QUESTIONS, CLASSES)
+    with pytest.raises(ValueError, match="questions"):
+        model(pts, QUESTIONS[:1], CLASSES)
+    with pytest.raises(ValueError, match="empty"):
+        model(pts, ["", "x"], CLASSES)
+    with pytest.raises(ValueError, match="branches"):
+        model(pts, QUESTIONS, CLASSES, branches=("4d",))
+    with pytest.raises(ValueError, match=r"\[B, N, 3\]"):
+        model(pts[..., :2], QUESTIONS, CLASSES)
+    with pytest.raises(ValueError, match="sa1_npoint"):
+        model(pts[:, :8], QUESTIONS, CLASSES)

@@ -1,0 +1,94 @@
+"""Point ops against brute-force references."""
+import pytest
+import torch
+
+from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points, three_nn_interpolate,
+                                   three_nn_weights)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
+    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _cloud(B=2, N=200, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(B, N, 3, generator=g) * 2 - 1
+
+
+def test_fps_picks_are_farthest_brute_force():
+    pts = _cloud()
+    idx = farthest_point_sample(pts, 32)
+    assert idx.shape == (2, 32) and idx.dtype == torch.long
+    for b in range(2):
+        chosen = [0]
+        for _ in range(31):
+            d = torch.cdist(pts[b], pts[b, chosen]).min(dim=1).values
+            chosen.append(int(d.argmax()))
+        assert idx[b].tolist() == chosen
+        assert len(set(idx[b].tolist())) == 32  # never picks a point twice
+
+
+def test_fps_rejects_bad_sample_count():
+    with pytest.raises(ValueError, match="num_samples"):
+        farthest_point_sample(_cloud(N=10), 11)
+    with pytest.raises(ValueError, match=r"\[B, N, 3\]"):
+        farthest_point_sample(torch.zeros(10, 3), 2)
+
+
+def test_ball_query_matches_brute_force_with_pad_by_first():
+    pts = _cloud(N=300)
+    centres = gather_points(pts, farthest_point_sample(pts, 20))
+    radius, K = 0.35, 16
+    idx = ball_query(pts, centres, radius, K)
+    assert idx.shape == (2, 20, K)
+    for b in range(2):
+        for s in range(20):
+            inside = torch.nonzero(((pts[b] - centres[b, s]) ** 2).sum(-1) <= radius ** 2).flatten().tolist()
+            expect = inside[:K] + [inside[0]] * max(0, K - len(inside))
+            assert idx[b, s].tolist() == expect
+    # every returned index lies inside the ball
+    d = ((gather_points(pts, idx) - centres.unsqueeze(2)) ** 2).sum(-1)
+    assert (d <= radius ** 2 + 1e-6).all()
+
+
+def test_ball_query_empty_ball_returns_zeros():
+    pts = torch.zeros(1, 5, 3)
+    centre = torch.full((1, 1, 3), 5.0)
+    assert ball_query(pts, centre, 0.1, 4).tolist() == [[[0, 0, 0, 0]]]
+
+
+def test_three_nn_weights_sum_to_one_and_pick_nearest():
+    src = _cloud(N=50, seed=1)
+    tgt = _cloud(N=80, seed=2)
+    idx, w = three_nn_weights(tgt, src)
+    assert idx.shape == (2, 80, 3) and w.shape == (2, 80, 3)
+    assert torch.allclose(w.sum(-1), torch.ones(2, 80), atol=1e-6)
+    brute = torch.cdist(tgt, src).topk(3, dim=2, largest=False).indices
+    assert torch.equal(idx.sort(-1).values, brute.sort(-1).values)
+    # inverse-distance: the nearest gets the largest weight
+    d = torch.cdist(tgt, src).gather(2, idx)
+    assert ((w.argmax(-1) == d.argmin(-1))).all()
+
+
+def test_three_nn_interpolate_reproduces_known_points_and_is_differentiable():
+    src = _cloud(N=40, seed=3)
+    feat = torch.randn(2, 40, 5, requires_grad=True)
+    out = three_nn_interpolate(src, src, feat)  # targets coincide with sources
+    assert torch.allclose(out, feat, atol=1e-4)
+    out.sum().backward()
+    assert feat.grad is not None and torch.isfinite(feat.grad).all()
+    # linear functions are reproduced exactly by convex weights only if constant: check constants
+    const = torch.ones(2, 40, 1) * 3.0
+    assert torch.allclose(three_nn_interpolate(_cloud(N=7), src, const), torch.full((2, 7, 1), 3.0))
+
+
+def test_three_nn_with_fewer_than_three_sources():
+    src = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]]])
+    out = three_nn_interpolate(torch.tensor([[[0.25, 0, 0]]]), src, torch.tensor([[[0.0], [1.0]]]))
+    assert torch.allclose(out, torch.tensor([[[0.25]]]), atol=1e-5)

@@ -1,0 +1,75 @@
+"""Text encoder: MiniLM from the wheel, offline; token features, masks, projection."""
+import os
+
+import pytest
+import torch
+
+from geal.models.text import TextEncoder, TextProjection, resolve_text_encoder_path
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
+    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module")
+def frozen():
+    return TextEncoder("minilm", finetune=False)
+
+
+def test_loads_offline_from_the_wheel(monkeypatch, frozen):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    path = resolve_text_encoder_path("minilm")
+    assert os.path.isfile(os.path.join(path, "config.json"))
+    assert frozen.hidden_dim == 384
+
+
+def test_padded_to_40_tokens_with_mask_and_distinct_embeddings(frozen):
+    hidden, mask = frozen.encode_hidden(["where can I grasp this mug?", "which part supports a person sitting?"])
+    assert hidden.shape == (2, 40, 384) and mask.shape == (2, 40) and mask.dtype == torch.bool
+    assert mask[:, 0].all() and not mask[:, -1].any()
+    assert (hidden[~mask] == 0).all()
+    pooled = [(hidden[i][mask[i]]).mean(0) for i in range(2)]
+    cos = torch.nn.functional.cosine_similarity(pooled[0], pooled[1], dim=0)
+    assert cos < 0.99  # different questions, different embeddings
+    again, _ = frozen.encode_hidden(["where can I grasp this mug?"])
+    assert torch.equal(again[0], hidden[0])  # cached and deterministic
+
+
+def test_long_text_is_truncated_to_40(frozen):
+    hidden, mask = frozen.encode_hidden([" ".join(["word"] * 100)])
+    assert hidden.shape == (1, 40, 384) and mask.all()
+
+
+def test_batch_padding_does_not_change_valid_tokens():
+    enc = TextEncoder("minilm", finetune=True).eval()
+    alone, m1 = enc.encode_hidden(["grasp"])
+    mixed, m2 = enc.encode_hidden(["grasp", "a much longer question about where to sit on the chair"])
+    n = int(m1[0].sum())
+    assert torch.allclose(alone[0, :n], mixed[0, :n], atol=1e-5)
+
+
+def test_finetune_gives_gradients_to_the_transformer():
+    enc = TextEncoder("minilm", finetune=True)
+    proj = TextProjection(enc.hidden_dim, 512)
+    hidden, mask = enc.encode_hidden(["open the door", "pour the water"])
+    out = proj(hidden, mask)
+    assert out.shape == (2, 40, 512)
+    assert (out[~mask] == 0).all()
+    out.pow(2).mean().backward()
+    grads = [p.grad for p in enc.transformer.parameters() if p.grad is not None]
+    assert grads and any(float(g.abs().sum()) > 0 for g in grads)
+
+
+def test_bad_inputs(frozen, tmp_path):
+    with pytest.raises(ValueError, match="non-empty"):
+        frozen.encode_hidden(["ok", "  "])
+    with pytest.raises(ValueError, match="list of strings"):
+        frozen.encode_hidden("not a list")
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        resolve_text_encoder_path(str(tmp_path / "missing"))
