@@ -75,7 +75,8 @@ class StageConfig:
             0 freezes it.
         lr_step_size: StepLR period in epochs.
         lr_gamma: StepLR decay factor.
-        affordance_weight: weight of the branch's affordance loss (focal BCE + 3 x Dice).
+        affordance_weight: weight of the branch's affordance loss (focal BCE + dice_weight x Dice).
+        dice_weight: weight of the soft Dice term inside the affordance loss (3 in the paper).
         consistency_weight: weight of the CAM consistency MSE (stage 2; 0.1 in the paper).
         grad_clip: clip the gradient's global norm to this value (0 = no clipping).
         checkpoint_every_steps: also write last.pt every N optimisation steps (0 = once per epoch).
@@ -90,6 +91,7 @@ class StageConfig:
     lr_step_size: int = 10
     lr_gamma: float = 0.5
     affordance_weight: float = 1.0
+    dice_weight: float = 3.0
     consistency_weight: float = 0.1
     grad_clip: float = 0.0
     checkpoint_every_steps: int = 0
@@ -241,7 +243,8 @@ def _check_stage(stage: StageConfig, name: str) -> None:
             raise ValueError(f"{name}.{key}: expected an integer >= 0, got {getattr(stage, key)!r}")
     if not stage.lr > 0:
         raise ValueError(f"{name}.lr: expected a learning rate > 0, got {stage.lr!r}")
-    for key in ("weight_decay", "text_encoder_lr", "affordance_weight", "consistency_weight", "grad_clip"):
+    for key in ("weight_decay", "text_encoder_lr", "affordance_weight", "dice_weight", "consistency_weight",
+                "grad_clip"):
         if getattr(stage, key) < 0:
             raise ValueError(f"{name}.{key}: expected a number >= 0, got {getattr(stage, key)!r}")
     if not 0 < stage.lr_gamma <= 1:

@@ -202,12 +202,9 @@ def load_batch(dataset, indices: list[int], device: torch.device) -> dict:
 
 def text_encoder_parameter_names(model: torch.nn.Module) -> set[str]:
     """Names of the text encoder's parameters (trained at text_encoder_lr)."""
-    names = set()
-    for name, _ in unwrap(model).named_parameters():
-        parts = name.split(".")
-        if "text_encoder" in parts or "text" in parts[:1]:
-            names.add(name)
-    return names
+    # GEAL names its pretrained transformer `text_encoder` (geal.models.geal); its projections to
+    # the shared feature space are ordinary layers trained at the main lr.
+    return {name for name, _ in unwrap(model).named_parameters() if name.startswith("text_encoder.")}
 
 
 def build_optimizer(model: torch.nn.Module, trainable, stage_cfg: StageConfig):
@@ -221,10 +218,10 @@ def build_optimizer(model: torch.nn.Module, trainable, stage_cfg: StageConfig):
         if id(param) not in trainable_ids or not param.requires_grad:
             continue
         if name in text_names:
-            if stage_cfg.text_encoder_lr > 0:
-                text.append(param)
-            else:
-                param.requires_grad_(False)
+            if stage_cfg.text_encoder_lr <= 0:
+                raise ValueError("text_encoder_lr is 0 but model.text_finetune is true; set model.text_finetune: "
+                                 "false to freeze the text encoder (its outputs are then cached per question)")
+            text.append(param)
         else:
             main.append(param)
     if not main and not text:
@@ -278,11 +275,13 @@ class StageRunner:
         if stage == 1:
             self.branches = ("2d",)
         else:
-            self.branches = ("2d", "3d") if self.use_cam else ("3d",)
+            # "cam" runs the 2D backbone features through the (frozen) 2D fusion and CAM, without
+            # the 2D decoder: stage 2 needs the 2D features, not the 2D scores.
+            self.branches = ("3d", "cam") if self.use_cam else ("3d",)
 
     def backbone_features(self, points: torch.Tensor):
         """Frozen 2D-backbone features of a batch, from the on-disk cache when enabled."""
-        if "2d" not in self.branches:
+        if "2d" not in self.branches and "cam" not in self.branches:
             return None
         if self.cache is None:
             with torch.no_grad():
@@ -307,9 +306,10 @@ class StageRunner:
         output = model(points, batch["question"], batch["object_class"], branches=self.branches,
                        backbone_features=features)
         if self.stage == 1:
-            affordance = self.losses.affordance_loss(output["score2d"], self.targets(points, mask))
+            affordance = self.losses.affordance_loss(output["score2d"], self.targets(points, mask),
+                                                     dice_weight=self.cfg.dice_weight)
         else:
-            affordance = self.losses.affordance_loss(output["score3d"], mask)
+            affordance = self.losses.affordance_loss(output["score3d"], mask, dice_weight=self.cfg.dice_weight)
         loss = self.cfg.affordance_weight * affordance
         consistency = torch.zeros((), device=points.device)
         if self.use_cam:
@@ -428,16 +428,9 @@ def validate(runner: StageRunner, dataset, batch_size: int, max_samples: int, de
             "val_sim": result["sim"], "val_mae": result["mae"]}
 
 
-def _set_train_mode(model: torch.nn.Module, stage: int) -> None:
-    """Training mode for the trained parts; frozen parts stay as set_stage left them."""
-    model.train()
-    # set_stage puts frozen modules (2D backbone, frozen branch) back in eval mode; calling it again
-    # after .train() keeps their BatchNorm statistics and dropout fixed.
-    model.set_stage(stage)
-
-
 def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Optional[str] = None,
                 resume: bool = False, init: Optional[str] = None, progress: bool = True,
+                cache_dir: Optional[str] = None, overwrite: bool = False,
                 stop_after_steps: Optional[int] = None, keep_model: bool = False,
                 log: Callable[[str], None] = print) -> StageResult:
     """Run one training stage.
@@ -452,6 +445,10 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
         resume: continue from ``<out_dir>/stage<stage>/last.pt``.
         init: stage 2's starting weights (a stage-1 checkpoint); default
             ``<out_dir>/stage1/best.pt``. Ignored when resuming.
+        cache_dir: folder of the backbone feature cache (default ``<out_dir>/feature_cache``); runs
+            over the same data and backbone may share it.
+        overwrite: start afresh even if the stage folder already holds a checkpoint (otherwise that
+            is an error: resume it or choose another folder).
         progress: show tqdm bars (rank 0).
         stop_after_steps: stop (as a kill would) after this many optimisation steps of this call,
             right after the checkpoint of that step; for tests of resume.
@@ -481,7 +478,12 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
         root = resolve_data_root(run_config, data_root, out_dir, info)
         setting = run_config.data.setting
         train_set = open_dataset(root, "train", setting=setting, training=True, seed=run_config.seed)
-        val_set = open_dataset(root, "val", setting=setting, training=False, seed=run_config.seed)
+        try:
+            val_set = open_dataset(root, "val", setting=setting, training=False, seed=run_config.seed)
+        except ValueError as error:
+            raise ValueError(f"{root!r}: no validation samples ({error}); model selection needs the validation "
+                             f"split (geal-synth puts the 3rd instance of each of its 19 classes in validation: "
+                             f"generate at least 57 objects)") from error
         if len(train_set) == 0:
             raise ValueError(f"{root!r}: the training split ({setting}) is empty")
 
@@ -490,6 +492,9 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
         model = GEAL(run_config.model_config()).to(info.device)
 
         state = None
+        if not resume and not overwrite and os.path.isfile(last_path):
+            raise ValueError(f"--out: {folder!r} already holds a stage-{stage} run (last.pt); pass --resume to "
+                             f"continue it, --overwrite to start again, or choose another --out")
         if resume:
             if not os.path.isfile(last_path):
                 raise FileNotFoundError(f"--resume: no checkpoint to resume at {last_path!r}")
@@ -534,7 +539,7 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
 
         cache = target_cache = None
         if run_config.data.feature_cache:
-            cache_root = os.path.join(out_dir, "feature_cache")
+            cache_root = cache_dir or os.path.join(out_dir, "feature_cache")
             identity = dataset_identity(root, "all", setting)
             if hasattr(model, "cache_key") and model.config.use_2d:
                 cache = FeatureCache(cache_root, str(model.cache_key()), identity)
@@ -553,6 +558,10 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
             say(f"stage {stage}: resuming at epoch {start_epoch + 1}" + (f", step {start_step}" if start_step else ""))
 
         writer = None
+        if info.is_main and overwrite and state is None and os.path.isdir(os.path.join(folder, "tensorboard")):
+            import shutil
+
+            shutil.rmtree(os.path.join(folder, "tensorboard"))  # the old run's curves would mix with the new
         if info.is_main:
             config_module.save(run_config, os.path.join(folder, "config.yaml"))
             from torch.utils.tensorboard import SummaryWriter
@@ -565,7 +574,7 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
                 return
             save_checkpoint(path, model=model, run_config=run_config.to_dict(), stage=stage, epoch=epoch,
                             step=step, optimizer=optimizer, scheduler=scheduler, best_metric=best_metric,
-                            best_epoch=best_epoch, extra={"history": history})
+                            best_epoch=best_epoch, model_hash=run_config.model_hash(), extra={"history": history})
             _write_csv_atomic(os.path.join(folder, "epochs.csv"), EPOCH_FIELDS, history["epochs"])
             _write_csv_atomic(os.path.join(folder, "steps.csv"), STEP_FIELDS, history["steps"])
 
@@ -582,7 +591,9 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
                 set_rng_state(state["rng"])  # mid-epoch resume: the RNGs continue where they stopped
             else:
                 seed_everything(derived_seed(run_config.seed, stage, epoch, info.rank))
-            _set_train_mode(model, stage)
+            # GEAL.train keeps the modules set_stage froze in eval mode (fixed BatchNorm statistics,
+            # no dropout or GAFM noise in frozen parts).
+            model.train()
             epoch_start = time.time()
             sums = {"loss": 0.0, "affordance_loss": 0.0, "consistency_loss": 0.0}
             # resumed mid-epoch: the running means restart from the steps of the epoch already logged

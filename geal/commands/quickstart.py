@@ -1,11 +1,363 @@
-"""`geal quickstart` subcommand (placeholder until its issue's work lands: it refuses to run)."""
+"""`geal quickstart`: the whole pipeline on generated data, in minutes on a laptop CPU.
+
+It generates geal-synth, trains stage 1 and stage 2 with the quickstart configuration, evaluates
+the best stage-2 checkpoint (chosen on validation) on the seen and unseen test sets and on the
+corruption suite, and writes a report folder: report.md (markdown tables), loss_curves.png,
+heatmaps.png (predictions next to the ground truth) and the JSON results.
+
+Seen and unseen come from one training run on the *unseen* setting's training split (the held-out
+object-affordance pairs of SPEC §5 removed from training and validation): "seen" is the test samples
+of the pairs that were trained on, "unseen" the test samples of the held-out pairs.
+"""
+
+DESCRIPTION = """\
+Run GEAL end to end on generated data: generate geal-synth, train stage 1 and stage 2 (quickstart
+configuration), evaluate seen / unseen / the corruption suite, and write a report folder
+(report.md, loss_curves.png, heatmaps.png, results/*.json). About 10 minutes on 2 CPU cores.
+Rerunning with the same --out reuses finished steps (data, suite) and resumes training.
+"""
 
 
 def add_parser(subparsers):
-    parser = subparsers.add_parser("quickstart", help="(not yet implemented)")
+    import argparse
+
+    parser = subparsers.add_parser("quickstart", help="generate data, train both stages, evaluate, write a report",
+                                   description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="quickstart", help="report / run folder (default: %(default)s)")
+    parser.add_argument("--objects", type=int, default=None,
+                        help="geal-synth objects to generate (default: the quickstart config's data.synth_objects)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of data generation and training (default: 0)")
+    parser.add_argument("--config", default="quickstart",
+                        help="run configuration (default: the shipped %(default)s configuration)")
+    parser.add_argument("--max-eval-samples", type=int, default=0,
+                        help="evaluate at most this many samples per test set (0 = all; for smoke runs)")
+    parser.add_argument("--max-corrupt-samples", type=int, default=0,
+                        help="evaluate at most this many samples per corrupted set (0 = all)")
+    parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     parser.set_defaults(func=run)
     return parser
 
 
+# --------------------------------------------------------------------------------------------------
+# pieces
+
+
+def held_out_pairs():
+    """The (object class, affordance) pairs the unseen setting removes from training."""
+    from geal.data import LASO_UNSEEN_PAIRS
+
+    return set(LASO_UNSEEN_PAIRS)
+
+
+def seen_pairs_subset(dataset):
+    """The samples of ``dataset`` whose (class, affordance) pair is trained on in the unseen setting."""
+    import torch
+
+    held = held_out_pairs()
+    keep = [i for i, (c, a) in enumerate(zip(dataset.object_classes, dataset.affordances)) if (c, a) not in held]
+    subset = torch.utils.data.Subset(dataset, keep)
+    subset.object_classes = [dataset.object_classes[i] for i in keep]
+    subset.affordances = [dataset.affordances[i] for i in keep]
+    return subset
+
+
+def evaluate_corruption_suite(model, suite_root, progress: bool, max_samples: int) -> dict:
+    """geal.evaluate's corruption tables, restricted to the trained pairs (as the seen table)."""
+    import math
+
+    import numpy as np
+
+    from geal.data import open_dataset
+    from geal.evaluate import METRIC_NAMES, evaluate_model, read_corruption_manifest
+
+    per_level = {}
+    for kind, level, folder in read_corruption_manifest(suite_root):
+        dataset = seen_pairs_subset(open_dataset(folder, "test", setting="seen", training=False))
+        if len(dataset) == 0:
+            continue
+        # Drop/add sets vary in point count: evaluate_model batches equal counts only.
+        result = evaluate_model(model, dataset, batch_size=8, max_samples=max_samples, progress=False,
+                                desc=f"{kind}_{level}")
+        per_level.setdefault(kind, {})[str(level)] = result["overall"]
+        if progress:
+            print(f"  {kind}_{level}: aIoU {100 * result['overall']['aiou']:.1f}%", flush=True)
+
+    def mean(values):
+        values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+        return float(np.mean(values)) if values else None
+
+    per_kind = {}
+    for kind, levels in per_level.items():
+        entry = {name: mean(levels[lv][name] for lv in levels) for name in METRIC_NAMES}
+        entry["levels"] = [int(lv) for lv in levels]
+        entry["count"] = int(sum(levels[lv]["count"] for lv in levels))
+        per_kind[kind] = entry
+    return {"per_kind": per_kind, "per_level": per_level,
+            "mean": {name: mean(per_kind[k][name] for k in per_kind) for name in METRIC_NAMES}, "mode": "3d",
+            "averaging": "per type: mean over its levels of each level's overall metric; mean: over types"}
+
+
+def plot_loss_curves(stage_dirs: dict, path: str) -> str:
+    """Training loss per step and validation aIoU per epoch of both stages, as one PNG."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from geal.checkpoint import atomic_torch_save  # noqa: F401  (same atomic rule as the checkpoints)
+    from geal.train import read_csv
+
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for stage, folder in stage_dirs.items():
+        steps = read_csv(os.path.join(folder, "steps.csv"))
+        epochs = read_csv(os.path.join(folder, "epochs.csv"))
+        ax = axes[stage - 1]
+        ax.plot([r["global_step"] for r in steps], [r["loss"] for r in steps], lw=0.8, alpha=0.5, label="train (step)")
+        if epochs:
+            x = [r["global_step"] for r in epochs]
+            ax.plot(x, [r["train_loss"] for r in epochs], "o-", label="train (epoch mean)")
+            if any(r.get("val_loss") is not None for r in epochs):
+                ax.plot(x, [r["val_loss"] for r in epochs], "s-", label="validation")
+        ax.set_title(f"stage {stage} loss" + (" (2D branch)" if stage == 1 else " (3D branch + 0.1 x CAM)"))
+        ax.set_xlabel("step")
+        ax.set_ylabel("loss")
+        ax.legend()
+        axes[2].plot([r["epoch"] for r in epochs], [100 * (r["val_aiou"] or 0) for r in epochs], "o-",
+                     label=f"stage {stage}" + (" (2D mapped to points)" if stage == 1 else " (3D)"))
+    axes[2].set_title("validation aIoU")
+    axes[2].set_xlabel("epoch")
+    axes[2].set_ylabel("aIoU %")
+    axes[2].legend()
+    figure.tight_layout()
+    _save_figure(figure, path)
+    plt.close(figure)
+    return path
+
+
+def _save_figure(figure, path: str) -> None:
+    """Save a matplotlib figure atomically (temp file + os.replace)."""
+    import os
+    import tempfile
+
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    handle, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=folder)
+    os.close(handle)
+    try:
+        figure.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def plot_heatmaps(model, samples: list, path: str) -> str:
+    """Ground truth and prediction of a few samples, each as two projections of the cloud coloured by score.
+
+    Args:
+        model: GEAL in eval mode.
+        samples: list of (title, sample dict) with points [N, 3], mask [N], question, object_class.
+        path: the PNG to write.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from geal.evaluate import predict_batch
+
+    rows = len(samples)
+    figure, axes = plt.subplots(rows, 4, figsize=(13, 3.2 * rows), squeeze=False)
+    for row, (title, sample) in enumerate(samples):
+        points = sample["points"][None]
+        pred = predict_batch(model, points, [sample["question"]], [sample["object_class"]])[0].numpy()
+        gt = sample["mask"].numpy()
+        xyz = sample["points"].numpy()
+        for col, (name, values, (a, b)) in enumerate([("ground truth", gt, (0, 1)), ("prediction", pred, (0, 1)),
+                                                      ("ground truth", gt, (2, 1)), ("prediction", pred, (2, 1))]):
+            ax = axes[row, col]
+            # y-up clouds (SPEC §3): x-y is the front view, z-y the side view
+            order = np.argsort(xyz[:, 2 if a == 0 else 0])
+            ax.scatter(xyz[order, a], xyz[order, b], c=values[order], cmap="viridis", vmin=0, vmax=1, s=3)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{name} ({'front' if a == 0 else 'side'})", fontsize=9)
+        axes[row, 0].set_ylabel(title, fontsize=8)
+        figure.text(0.5, 1 - (row + 0.02) / rows, f"\u201c{sample['question']}\u201d", ha="center", fontsize=8,
+                    transform=figure.transFigure)
+    figure.tight_layout(rect=(0, 0, 1, 0.98))
+    _save_figure(figure, path)
+    plt.close(figure)
+    return path
+
+
+def overall_row(name: str, entry: dict, count=None) -> str:
+    def pct(v):
+        return "—" if v is None else f"{100 * v:.1f}"
+
+    def frac(v):
+        return "—" if v is None else f"{v:.3f}"
+    return (f"| {name} | {entry.get('count', count) if count is None else count} | {pct(entry['auc'])} | "
+            f"{pct(entry['aiou'])} | {frac(entry['sim'])} | {frac(entry['mae'])} |")
+
+
+# --------------------------------------------------------------------------------------------------
+# the command
+
+
 def run(args) -> int:
-    raise RuntimeError("this subcommand is not implemented yet")
+    import dataclasses
+    import json
+    import os
+    import platform
+    import time
+
+    import torch
+
+    from geal import config as config_module
+    from geal.checkpoint import load_for_inference
+    from geal.data import open_dataset
+    from geal.data.fileio import atomic_write
+    from geal.evaluate import corruption_markdown, evaluate_model, results_markdown, write_results
+    from geal.train import derived_seed, ensure_synth, seed_everything, stage_dir, train_stage
+
+    start = time.time()
+    timings = {}
+    progress = not args.no_progress
+    if args.seed < 0:
+        raise ValueError(f"--seed: expected an integer >= 0, got {args.seed}")
+    if args.objects is not None and args.objects < 4:
+        raise ValueError(f"--objects: expected an integer >= 4 (train, val and test need objects), got {args.objects}")
+    for name in ("max_eval_samples", "max_corrupt_samples"):
+        if getattr(args, name) < 0:
+            raise ValueError(f"--{name.replace('_', '-')}: expected an integer >= 0, got {getattr(args, name)}")
+    limit = args.max_eval_samples
+    run_config = config_module.load(args.config)
+    objects = args.objects if args.objects is not None else run_config.data.synth_objects
+    out = os.path.abspath(args.out)
+    os.makedirs(out, exist_ok=True)
+
+    def phase(name, began):
+        timings[name] = round(time.time() - began, 1)
+        print(f"[quickstart] {name}: {timings[name]:.0f}s (total {time.time() - start:.0f}s)", flush=True)
+
+    # 1. data
+    began = time.time()
+    data_root = ensure_synth(os.path.join(out, "geal-synth"), objects, args.seed, "laso")
+    run_config.data = dataclasses.replace(run_config.data, root=data_root, setting="unseen", synth_objects=objects,
+                                          synth_seed=args.seed)
+    run_config.seed = args.seed
+    config_module.save(run_config, os.path.join(out, "config.yaml"))
+    seen_test = seen_pairs_subset(open_dataset(data_root, "test", setting="seen", training=False))
+    try:
+        unseen_test = open_dataset(data_root, "test", setting="unseen", training=False)
+    except ValueError:  # this draw of geal-synth has no test object of a held-out pair
+        unseen_test = []
+    train_size = len(open_dataset(data_root, "train", setting="unseen", training=True))
+    val_size = len(open_dataset(data_root, "val", setting="unseen", training=False))
+    phase("generate geal-synth", began)
+
+    # 2. the untrained baseline: the exact initial weights stage 1 starts from
+    began = time.time()
+    from geal.models import GEAL
+
+    seed_everything(derived_seed(run_config.seed, 1, 0xC0FFEE))
+    untrained = GEAL(run_config.model_config()).eval()
+    baseline = evaluate_model(untrained, seen_test, max_samples=limit, progress=progress, desc="untrained")
+    del untrained
+    phase("untrained baseline", began)
+
+    # 3. training (resumes when a previous quickstart in the same folder was interrupted)
+    results = {}
+    for stage in (1, 2):
+        began = time.time()
+        resume = os.path.isfile(os.path.join(stage_dir(out, stage), "last.pt"))
+        result = train_stage(run_config, stage, out, data_root=data_root, resume=resume, progress=progress)
+        results[stage] = result
+        phase(f"train stage {stage}", began)
+
+    # 4. evaluation of the best stage-2 checkpoint (selected on validation)
+    began = time.time()
+    model, _ = load_for_inference(results[2].best_path)
+    seen = evaluate_model(model, seen_test, max_samples=limit, progress=progress, desc="seen")
+    unseen = (evaluate_model(model, unseen_test, max_samples=limit, progress=progress, desc="unseen")
+              if len(unseen_test) else None)
+    phase("evaluate seen / unseen", began)
+
+    began = time.time()
+    from geal.corrupt import write_suite
+
+    suite = os.path.join(out, "corrupt")
+    write_suite(data_root, suite, split="test", setting="seen", seed=args.seed, progress=progress)
+    corruptions = evaluate_corruption_suite(model, suite, progress, args.max_corrupt_samples)
+    phase("corruption suite", began)
+
+    # 5. report
+    began = time.time()
+    results_dir = os.path.join(out, "results")
+    write_results(results_dir, "seen", seen, results_markdown(seen, "Seen (trained pairs)"))
+    write_results(results_dir, "untrained_seen", baseline, results_markdown(baseline, "Untrained model, seen"))
+    if unseen is not None:
+        write_results(results_dir, "unseen", unseen, results_markdown(unseen, "Unseen (held-out pairs)"))
+    write_results(results_dir, "corruptions", corruptions, corruption_markdown(corruptions))
+    plot_loss_curves({1: results[1].out_dir, 2: results[2].out_dir}, os.path.join(out, "loss_curves.png"))
+    picks = []
+    for title, dataset in (("seen", seen_test), ("unseen", unseen_test)):
+        for index in sorted({0, len(dataset) // 2})[: len(dataset)]:
+            sample = dataset[index]
+            picks.append((f"{title}: {sample['object_class']} / {sample['affordance']}", sample))
+    plot_heatmaps(model, picks, os.path.join(out, "heatmaps.png"))
+    phase("figures", began)
+    timings["total"] = round(time.time() - start, 1)
+
+    lines = [
+        "# GEAL quickstart report", "",
+        f"geal-synth with {objects} objects (seed {args.seed}); quickstart configuration "
+        f"(`config.yaml`); {torch.get_num_threads()} CPU threads on {platform.machine()} "
+        f"({platform.processor() or platform.system()}). Total wall time **{timings['total'] / 60:.1f} min**.", "",
+        "Training uses the *unseen* setting's split: the held-out object-affordance pairs (SPEC §5) are "
+        "removed from training and validation. **Seen** = test samples of the trained pairs, **unseen** = "
+        "test samples of the held-out pairs. The model is the best stage-2 epoch on the validation split "
+        f"(epoch {results[2].best_epoch}, val aIoU {100 * (results[2].best_metric or 0):.1f}%); test is never "
+        "used for selection. Scores come from the 3D branch alone (inference path).", "",
+        f"Samples: train {train_size}, validation {val_size}, seen test {len(seen_test)}, "
+        f"unseen test {len(unseen_test)}.", "",
+        "## Does it learn?", "",
+        "| model (seen test) | samples | AUC % | aIoU % | SIM | MAE |", "|---|---:|---:|---:|---:|---:|",
+        overall_row("untrained (initial weights)", baseline["overall"]),
+        overall_row("trained (best stage 2)", seen["overall"]),
+    ]
+    if unseen is not None:
+        lines.append(overall_row("trained, unseen pairs", unseen["overall"]))
+    lines += ["", "![loss curves](loss_curves.png)", "", "## Predictions", "",
+              "Per-point scores (viridis, 0 to 1) next to the ground truth; front (x-y) and side (z-y) projections.",
+              "", "![heatmaps](heatmaps.png)", "",
+              results_markdown(seen, "Seen (trained pairs)"), ""]
+    if unseen is not None:
+        lines += [results_markdown(unseen, "Unseen (held-out pairs)"), ""]
+    else:
+        lines += ["## Unseen", "", "This geal-synth draw has no test sample of a held-out pair.", ""]
+    lines += [corruption_markdown(corruptions, "Corruption suite (trained pairs, 7 types x 5 levels)"), "",
+              "## Training", "", "| stage | epochs | best epoch | best val aIoU % | feature cache hits / misses |",
+              "|---|---:|---:|---:|---|"]
+    for stage, result in results.items():
+        best = "—" if result.best_metric is None else f"{100 * result.best_metric:.1f}"
+        lines.append(f"| {stage} | {result.epochs_done} | {result.best_epoch} | {best} | "
+                     f"{result.cache_hits} / {result.cache_misses} |")
+    lines += ["", "Stage 1 validation aIoU maps the 2D predictions back to the points (top-K weighted sum).", "",
+              "## Wall time", "", "| phase | seconds |", "|---|---:|"]
+    lines += [f"| {name} | {seconds:.0f} |" for name, seconds in timings.items()]
+    lines += ["", f"Logs: `stage1/`, `stage2/` (epochs.csv, steps.csv, tensorboard/); results as JSON in `results/`.", ""]
+    with atomic_write(os.path.join(out, "report.md"), "w", encoding="utf-8") as handle:
+        handle.write("\n".join(lines))
+    with atomic_write(os.path.join(results_dir, "timings.json"), "w", encoding="utf-8") as handle:
+        json.dump(timings, handle, indent=2)
+    print(f"[quickstart] report: {os.path.join(out, 'report.md')}  (seen aIoU {100 * seen['overall']['aiou']:.1f}% "
+          f"vs untrained {100 * baseline['overall']['aiou']:.1f}%; total {timings['total'] / 60:.1f} min)")
+    return 0

@@ -42,6 +42,10 @@ def add_parser(subparsers):
     parser.add_argument("--resume", action="store_true", help="continue from OUT/stage<N>/last.pt")
     parser.add_argument("--init", default=None,
                         help="checkpoint to start from (stage 2: a stage-1 checkpoint; default OUT/stage1/best.pt)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start the stage afresh even if OUT/stage<N>/ already holds a run")
+    parser.add_argument("--cache", default=None,
+                        help="backbone feature cache folder (default OUT/feature_cache; runs may share one)")
     parser.add_argument("--epochs", type=int, default=None, help="override the stage's epoch count")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -62,7 +66,8 @@ def run(args) -> int:
         name = f"stage{args.stage}"
         setattr(run_config, name, dataclasses.replace(run_config.stage(args.stage), epochs=args.epochs))
     result = train_stage(run_config, args.stage, args.out, data_root=args.data, resume=args.resume,
-                         init=args.init, progress=not args.no_progress)
+                         init=args.init, progress=not args.no_progress, cache_dir=args.cache,
+                         overwrite=args.overwrite)
     import os
 
     if int(os.environ.get("RANK", "0")) == 0:

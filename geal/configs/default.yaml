@@ -24,7 +24,8 @@ stage1:                 # 2D branch on depth renders vs rendered ground truth
   text_encoder_lr: 5.0e-6
   lr_step_size: 10
   lr_gamma: 0.5
-  affordance_weight: 1.0   # focal BCE + 3 x Dice of the 2D prediction
+  affordance_weight: 1.0   # focal BCE + dice_weight x Dice of the 2D prediction
+  dice_weight: 3.0
   consistency_weight: 0.0  # no CAM in stage 1
   grad_clip: 0.0
   checkpoint_every_steps: 0
@@ -38,7 +39,8 @@ stage2:                 # 3D branch; 2D branch frozen except the CAM up-sampler
   text_encoder_lr: 5.0e-6
   lr_step_size: 10
   lr_gamma: 0.5
-  affordance_weight: 1.0   # focal BCE + 3 x Dice of the 3D prediction
+  affordance_weight: 1.0   # focal BCE + dice_weight x Dice of the 3D prediction
+  dice_weight: 3.0
   consistency_weight: 0.1  # CAM consistency MSE
   grad_clip: 0.0
   checkpoint_every_steps: 0

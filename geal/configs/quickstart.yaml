@@ -31,6 +31,7 @@ stage1:
   lr_step_size: 10
   lr_gamma: 0.5
   affordance_weight: 1.0
+  dice_weight: 3.0
   consistency_weight: 0.0
   grad_clip: 0.0
   checkpoint_every_steps: 0
@@ -45,6 +46,7 @@ stage2:
   lr_step_size: 10
   lr_gamma: 0.5
   affordance_weight: 1.0
+  dice_weight: 3.0
   consistency_weight: 0.1
   grad_clip: 0.0
   checkpoint_every_steps: 0
