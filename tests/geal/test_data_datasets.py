@@ -9,7 +9,7 @@ from geal.data import (LASO_UNSEEN_PAIRS, PIAD_UNSEEN_CLASSES, collate_samples, 
                        open_dataset, read_question_csv, write_laso_split)
 from geal.data.synth import generate
 
-NUM_OBJECTS = 45  # two instances of each class (train, test), three (+ val) of the first seven
+NUM_OBJECTS = 53  # two instances of each of the 23 classes (train, test), a third (val) of the first seven
 
 
 @functools.lru_cache(maxsize=None)

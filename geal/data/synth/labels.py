@@ -33,13 +33,18 @@ AFFORDANCE_PARTS = {
     "bed": {"lay": ("mattress_top",), "sit": ("mattress_side",), "support": ("frame",)},
     "microwave": {"open": ("door_handle",), "contain": ("cavity",), "press": ("buttons",)},
     "keyboard": {"press": ("keys",)},
+    "dishwasher": {"open": ("door_handle",), "contain": ("interior",)},
+    "refrigerator": {"open": ("door_handle",), "contain": ("interior",)},
+    "storagefurniture": {"open": ("drawer_handle",), "contain": ("interior",)},
+    "clock": {"display": ("dial", "hands")},
 }
 
 SIGMA_FRACTION = 0.06  # label fall-off s, as a fraction of the object's radius
 # Small controls on big objects (a door handle is 0.5 % of a door's area) get a wider fall-off, the
 # way annotators mark the region around a handle, not the handle alone.
 SIGMA_OVERRIDES = {("door", "open"): 0.1, ("microwave", "open"): 0.08, ("microwave", "press"): 0.08,
-                   ("trashcan", "press"): 0.08}
+                   ("trashcan", "press"): 0.08, ("refrigerator", "open"): 0.08,
+                   ("storagefurniture", "open"): 0.08, ("dishwasher", "open"): 0.08}
 ZERO_BELOW = 0.01
 
 

@@ -303,10 +303,73 @@ def build_keyboard(rng):
     return s
 
 
+def _cabinet(s, width, height, depth, wall, shelves):
+    """An open-front box (casing) with shelves inside; its inner surfaces are the "interior"."""
+    s.box("casing", (width, wall, depth), (0, height - wall / 2, 0), split={"bottom": "interior"})
+    s.box("casing", (width, wall, depth), (0, wall / 2, 0), split={"top": "interior"})
+    for side in (-1, 1):
+        s.box("casing", (wall, height, depth), (side * (width / 2 - wall / 2), height / 2, 0))
+    s.box("casing", (width, height, wall), (0, height / 2, -depth / 2 + wall / 2))
+    for k in range(shelves):
+        y = height * (k + 1) / (shelves + 1)
+        s.box("interior", (width - 2 * wall, 0.012, depth - 2 * wall), (0, y, 0))
+
+
+def build_dishwasher(rng):
+    s = PartBuilder()
+    width, height, depth = rng.uniform(0.55, 0.62), rng.uniform(0.8, 0.88), rng.uniform(0.55, 0.62)
+    _cabinet(s, width, height, depth, 0.02, shelves=2)
+    panel_h = rng.uniform(0.08, 0.12)
+    s.box("door", (width, height - panel_h, 0.03), (0, (height - panel_h) / 2, depth / 2 + 0.015))
+    s.box("control_panel", (width, panel_h, 0.03), (0, height - panel_h / 2, depth / 2 + 0.015))
+    s.box("door_handle", (width * 0.6, 0.025, 0.03), (0, height - panel_h - 0.04, depth / 2 + 0.045))
+    return s
+
+
+def build_refrigerator(rng):
+    s = PartBuilder()
+    width, height, depth = rng.uniform(0.6, 0.8), rng.uniform(1.6, 1.9), rng.uniform(0.6, 0.7)
+    _cabinet(s, width, height, depth, 0.03, shelves=int(rng.integers(3, 5)))
+    split_y = height * rng.uniform(0.3, 0.4)  # freezer door below, fridge door above
+    for bottom, top in ((0.0, split_y), (split_y, height)):
+        s.box("door", (width, top - bottom - 0.01, 0.05), (0, (top + bottom) / 2, depth / 2 + 0.025))
+        handle_h = min(0.3, (top - bottom) * 0.5)
+        s.box("door_handle", (0.025, handle_h, 0.04),
+              (width / 2 - 0.06, bottom + (top - bottom) * (0.75 if bottom == 0.0 else 0.25), depth / 2 + 0.07))
+    return s
+
+
+def build_storagefurniture(rng):
+    s = PartBuilder()
+    width, height, depth = rng.uniform(0.5, 1.0), rng.uniform(0.6, 1.2), rng.uniform(0.4, 0.55)
+    drawers = int(rng.integers(2, 5))
+    _cabinet(s, width, height, depth, 0.02, shelves=drawers - 1)
+    for k in range(drawers):
+        centre_y = height * (k + 0.5) / drawers
+        s.box("drawer_front", (width - 0.01, height / drawers - 0.01, 0.02), (0, centre_y, depth / 2 + 0.01))
+        s.box("drawer_handle", (width * 0.25, 0.02, 0.03), (0, centre_y, depth / 2 + 0.035))
+    return s
+
+
+def build_clock(rng):
+    s = PartBuilder()
+    radius, thick = rng.uniform(0.12, 0.2), rng.uniform(0.03, 0.06)
+    # a wall clock facing +z, centre above the floor at its radius
+    s.cylinder("case", radius, thick, (0, radius, 0), axis="z", split={"top": "dial"}, sections=32)
+    s.tube({"default": "case"}, radius * 1.06, radius, thick * 1.2, (0, radius, 0), axis="z")
+    s.box("hands", (0.006, radius * 0.7, 0.004), (0, radius + radius * 0.3, thick / 2 + 0.003),
+          rotation=_rot_z(rng.uniform(-np.pi, np.pi)))
+    s.box("hands", (0.008, radius * 0.5, 0.004), (0, radius + radius * 0.2, thick / 2 + 0.006),
+          rotation=_rot_z(rng.uniform(-np.pi, np.pi)))
+    return s
+
+
 BUILDERS = {
     "mug": build_mug, "bottle": build_bottle, "bowl": build_bowl, "chair": build_chair,
     "table": build_table, "knife": build_knife, "scissors": build_scissors, "bag": build_bag,
     "door": build_door, "laptop": build_laptop, "hat": build_hat, "earphone": build_earphone,
     "faucet": build_faucet, "display": build_display, "vase": build_vase, "trashcan": build_trashcan,
     "bed": build_bed, "microwave": build_microwave, "keyboard": build_keyboard,
+    "dishwasher": build_dishwasher, "refrigerator": build_refrigerator,
+    "storagefurniture": build_storagefurniture, "clock": build_clock,
 }
