@@ -57,8 +57,62 @@ def read_piad_file(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"PIAD point file not found: {path}")
-    lines = [line.split() for line in path.read_text(encoding="utf-8").splitlines()]
-    numbered = [(number, cells) for number, cells in enumerate(lines, start=1) if cells]
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (UTF-8) point file") from None
+    parsed = _parse_fast(text)
+    if parsed is None:  # something is wrong: the slow path finds the line and says what
+        parsed = _parse_checked(path, text)
+    shape_id, class_name, values, numbers = parsed
+    try:
+        object_class = canonical_class(class_name)
+    except ValueError as error:
+        raise ValueError(f"{path}:{numbers(0)}: {error}") from None
+    finite = np.isfinite(values).all(axis=1)
+    if not finite.all():
+        raise ValueError(f"{path}:{numbers(int(np.flatnonzero(~finite)[0]))}: NaN or inf value")
+    scores = values[:, 3:]
+    outside = ((scores < 0.0) | (scores > 1.0)).any(axis=1)
+    if outside.any():
+        raise ValueError(f"{path}:{numbers(int(np.flatnonzero(outside)[0]))}: affordance score outside [0, 1]")
+    return {"shape_id": shape_id, "object_class": object_class,
+            "points": np.ascontiguousarray(values[:, :3]), "scores": np.ascontiguousarray(scores),
+            "affordances": PIAD_AFFORDANCES}
+
+
+def _line_numbers(text: str):
+    """row index -> 1-based line number in the file, skipping blank lines (computed on demand)."""
+    def number(row: int) -> int:
+        return [n for n, line in enumerate(text.splitlines(), start=1) if line.strip()][row]
+    return number
+
+
+def _parse_fast(text: str):
+    """Parse a well-formed file with numpy's C parser; None when anything looks wrong.
+
+    Every line has exactly 22 columns iff the token total is 22 x lines and loadtxt finds column 22
+    on every line; shape id and class are then every 22nd token.
+    """
+    tokens = text.split()
+    lines = [line for line in text.splitlines() if line.strip()]
+    if len(lines) < 2 or len(tokens) != NUM_COLUMNS * len(lines):
+        return None
+    heads = set(zip(tokens[0::NUM_COLUMNS], tokens[1::NUM_COLUMNS]))
+    if len(heads) != 1:
+        return None
+    try:
+        values = np.loadtxt(lines, usecols=range(2, NUM_COLUMNS), dtype=np.float32, comments=None, ndmin=2)
+    except ValueError:
+        return None
+    shape_id, class_name = heads.pop()
+    return shape_id, class_name, values, _line_numbers(text)
+
+
+def _parse_checked(path: Path, text: str):
+    """Line-by-line parse that names the first offending line (slow; only for broken files)."""
+    numbered = [(number, line.split()) for number, line in enumerate(text.splitlines(), start=1)
+                if line.strip()]
     if len(numbered) < 2:
         raise ValueError(f"{path}: a point file needs at least 2 points, got {len(numbered)}")
     for number, cells in numbered:
@@ -67,35 +121,17 @@ def read_piad_file(path) -> dict:
                              f"(shape_id class x y z + 17 scores), got {len(cells)}")
     first_number, first = numbered[0]
     shape_id, class_name = first[0], first[1]
-    try:
-        object_class = canonical_class(class_name)
-    except ValueError as error:
-        raise ValueError(f"{path}:{first_number}: {error}") from None
     for number, cells in numbered:
         if cells[0] != shape_id or cells[1] != class_name:
             raise ValueError(f"{path}:{number}: shape id/class {cells[0]} {cells[1]} differ from "
                              f"line {first_number}'s {shape_id} {class_name}")
-    try:
-        values = np.array([cells[2:] for _, cells in numbered], dtype=np.float32)
-    except ValueError:
-        for number, cells in numbered:  # slow path, only to name the offending line
-            try:
-                [float(cell) for cell in cells[2:]]
-            except ValueError:
-                raise ValueError(f"{path}:{number}: non-numeric value in {' '.join(cells[2:])!r}") from None
-        raise
-    finite = np.isfinite(values).all(axis=1)
-    if not finite.all():
-        bad = int(np.flatnonzero(~finite)[0])
-        raise ValueError(f"{path}:{numbered[bad][0]}: NaN or inf value")
-    scores = values[:, 3:]
-    outside = ((scores < 0.0) | (scores > 1.0)).any(axis=1)
-    if outside.any():
-        bad = int(np.flatnonzero(outside)[0])
-        raise ValueError(f"{path}:{numbered[bad][0]}: affordance score outside [0, 1]")
-    return {"shape_id": shape_id, "object_class": object_class,
-            "points": np.ascontiguousarray(values[:, :3]), "scores": np.ascontiguousarray(scores),
-            "affordances": PIAD_AFFORDANCES}
+    rows = []
+    for number, cells in numbered:
+        try:
+            rows.append([float(cell) for cell in cells[2:]])
+        except ValueError:
+            raise ValueError(f"{path}:{number}: non-numeric value in {' '.join(cells[2:])!r}") from None
+    return shape_id, class_name, np.array(rows, dtype=np.float32), lambda row: numbered[row][0]
 
 
 def write_piad_file(path, shape_id: str, object_class: str, points, scores) -> Path:

@@ -75,6 +75,16 @@ def test_piad_bad_input_names_file_and_line(tmp_path):
     empty = _write_lines(tmp_path / "empty.txt", [])
     with pytest.raises(ValueError, match=r"empty\.txt: a point file needs at least 2 points, got 0"):
         read_piad_file(empty)
+    extra = _write_lines(tmp_path / "extra.txt", [good, good + " 0.5", good.rsplit(" ", 1)[0]])
+    with pytest.raises(ValueError, match=r"extra\.txt:2: expected 22 columns"):  # totals still 22 x 3
+        read_piad_file(extra)
+    binary = tmp_path / "binary.txt"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ValueError, match=r"binary\.txt: not a text"):
+        read_piad_file(binary)
+    gap = _write_lines(tmp_path / "gap.txt", [good, "", "7 Bag inf 0.2 0.3 " + " ".join(["0.5"] * 17)])
+    with pytest.raises(ValueError, match=r"gap\.txt:3: NaN or inf"):  # line numbers count blank lines
+        read_piad_file(gap)
     big = _write_lines(tmp_path / "big.txt", [good, good.replace(" 0.5", " 1.5", 1)])
     with pytest.raises(ValueError, match=r"big\.txt:2: affordance score outside"):
         read_piad_file(big)
