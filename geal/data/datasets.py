@@ -107,6 +107,13 @@ def _question_bank(root: Path, required: bool) -> QuestionBank:
     return QuestionBank()
 
 
+def _normalized(points, where: str):
+    try:
+        return normalize_to_unit_sphere(points)
+    except ValueError as error:
+        raise ValueError(f"{where}: {error}") from None
+
+
 def detect_format(root) -> str:
     """"laso" or "piad", from the files in ``root``.
 
@@ -151,8 +158,8 @@ def open_dataset(root, split: str, setting: str = "seen", training: bool = False
         entries = [(a["shape_id"], a["object_class"], a["affordance"], a["mask"]) for a in annotations
                    if laso_keeps(a["object_class"], a["affordance"], split, setting)]
         used = {entry[0] for entry in entries}
-        clouds = {shape_id: normalize_to_unit_sphere(points) for shape_id, points in objects.items()
-                  if shape_id in used}
+        clouds = {shape_id: _normalized(points, f"{laso.objects_path(root, split)}: shape {shape_id!r}")
+                  for shape_id, points in objects.items() if shape_id in used}
     else:
         files = piad.list_piad_files(root, split, setting)
         questions = _question_bank(root, required=False)
@@ -164,7 +171,7 @@ def open_dataset(root, split: str, setting: str = "seen", training: bool = False
             shape_id = record["shape_id"]
             if shape_id in clouds:  # PIAD ids repeat across classes; keep them unique per file
                 shape_id = f"{shape_id}:{path.stem}"
-            clouds[shape_id] = normalize_to_unit_sphere(record["points"])
+            clouds[shape_id] = _normalized(record["points"], str(path))
             for column, affordance in enumerate(PIAD_AFFORDANCES):
                 mask = np.ascontiguousarray(record["scores"][:, column])
                 if mask.max() > 0.0:

@@ -20,10 +20,12 @@ Folder layout (mirrors the release's ``Data/`` folder; the reader only relies on
         Point/Test/...    only those six classes
 
 The reader finds ``Point_<Split>_*.txt`` anywhere below ``ROOT/Seen`` (or ``ROOT/Unseen``; a ROOT
-without those folders is used for both settings). The release has no validation split: when no
+without those folders is used for both settings; a ROOT with Seen/ only derives the unseen setting
+from it by the class filter, with a warning). The release has no validation split: when no
 ``Point_Val_*`` file exists, geal takes every tenth training object (sorted by file name) as the
 validation split and trains on the rest, so model selection never touches the test split.
 """
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -209,6 +211,12 @@ def _setting_folder(root: Path, setting: str) -> Path:
     folders = {child.name.lower(): child for child in root.iterdir() if child.is_dir()} if root.is_dir() else {}
     if wanted in folders:
         return folders[wanted]
+    if wanted == "unseen" and "seen" in folders:
+        # The class filter of geal.data.splits turns Seen/ into an unseen-class split (its own
+        # partition, not the release's Unseen/ one): usable, but say so.
+        warnings.warn(f"{root} has no Unseen/ folder: deriving PIAD-Unseen from Seen/ by holding out "
+                      "the unseen classes", stacklevel=3)
+        return folders["seen"]
     if "seen" in folders or "unseen" in folders:
         raise FileNotFoundError(f"PIAD folder {root} has no {SETTING_FOLDERS[setting]}/ sub-folder")
     return root  # a flat folder (e.g. one corrupted split) serves both settings

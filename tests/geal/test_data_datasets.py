@@ -162,6 +162,10 @@ def test_variable_point_counts_and_errors(tmp_path):
         open_dataset(_empty(tmp_path), "test")
     with pytest.raises(FileNotFoundError, match="dataset folder not found"):
         open_dataset(tmp_path / "missing", "test")
+    flat = {"a": np.ones((700, 3)), "b": objects["b"]}  # all points of "a" coincide
+    write_laso_split(tmp_path / "flat", "test", annotations, flat)
+    with pytest.raises(ValueError, match="objects_test.pkl: shape 'a': cannot normalise"):
+        open_dataset(tmp_path / "flat", "test")
 
 
 def _empty(tmp_path):

@@ -120,8 +120,8 @@ def test_piad_layout_and_val_carved_from_train(tmp_path):
     assert len(train) + len(val) == 12 and len(val) == 2 and not set(train) & set(val)
     with pytest.raises(FileNotFoundError, match="Point_Test"):
         list_piad_files(tmp_path, "test")
-    with pytest.raises(FileNotFoundError, match="Unseen"):
-        list_piad_files(tmp_path, "train", setting="unseen")
+    with pytest.warns(UserWarning, match="deriving PIAD-Unseen from Seen"):
+        assert list_piad_files(tmp_path, "train", setting="unseen") == train  # filtered by class later
     with pytest.raises(ValueError, match="split must be one of"):
         list_piad_files(tmp_path, "dev")
 
