@@ -76,9 +76,17 @@ def run(args) -> int:
         if args.gallery:
             from geal import pictures
 
+            from geal.data import PIAD_AFFORDANCES
+
             obj = corrupt.read_source(data, manifest["format"], args.split, args.setting)[0]
-            pictures.corruption_gallery(obj["points"], obj["labels"].max(axis=1), args.gallery, seed=args.seed,
-                                        title=f"corruptions of {obj['key']}")
+            # Colour by one affordance: the first annotated (LASO) or first non-empty column (PIAD).
+            if "entries" in obj:
+                column, affordance = 0, obj["entries"][0]["affordance"]
+            else:
+                column = int((obj["labels"].max(axis=0) > 0).argmax())
+                affordance = PIAD_AFFORDANCES[column]
+            pictures.corruption_gallery(obj["points"], obj["labels"][:, column], args.gallery, seed=args.seed,
+                                        title=f"corruptions of {obj['key']} ({affordance}, seed {args.seed})")
             print(f"wrote {args.gallery}")
     out = Path(args.out)
     print(f"wrote {len(manifest['sets'])} corrupted sets of {manifest['clean']['objects']} objects / "
