@@ -92,3 +92,18 @@ def test_three_nn_with_fewer_than_three_sources():
     src = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]]])
     out = three_nn_interpolate(torch.tensor([[[0.25, 0, 0]]]), src, torch.tensor([[[0.0], [1.0]]]))
     assert torch.allclose(out, torch.tensor([[[0.25]]]), atol=1e-5)
+
+
+def test_ball_query_more_slots_than_points():
+    pts = torch.tensor([[[0.0, 0, 0], [0.1, 0, 0], [3.0, 0, 0]]])
+    idx = ball_query(pts, pts[:, :1], 0.5, 5)
+    assert idx.tolist() == [[[0, 1, 0, 0, 0]]]
+
+
+def test_gather_points_gradient_accumulates_repeated_rows():
+    values = torch.randn(2, 4, 3, requires_grad=True)
+    index = torch.tensor([[0, 0, 3], [1, 2, 2]])
+    out = gather_points(values, index)
+    assert torch.equal(out[0, 1], values[0, 0]) and torch.equal(out[1, 0], values[1, 1])
+    out.sum().backward()
+    assert values.grad[0, 0].tolist() == [2.0, 2.0, 2.0] and values.grad[0, 1].tolist() == [0.0, 0.0, 0.0]
