@@ -131,12 +131,12 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize
   const at::Tensor v_out = v_render_colors.contiguous(), v_alpha = v_render_alphas.contiguous();
   auto opts = c.means2d.options();
   const int64_t tiles = c.tile_offsets.numel() / std::max<int64_t>(c.I, 1);
-  // Per-intersection buffers: each (image, tile) work item owns its rows, so no two threads write
+  // Per-intersection buffers: each (image, tile) work item owns (and fully writes) its rows, so no two threads write
   // the same element; they are summed per Gaussian in a fixed order afterwards.
-  at::Tensor e_means2d = at::zeros({c.M, 2}, opts), e_conics = at::zeros({c.M, 3}, opts);
-  at::Tensor e_colors = at::zeros({c.M, c.D}, opts), e_opac = at::zeros({c.M}, opts);
+  at::Tensor e_means2d = at::empty({c.M, 2}, opts), e_conics = at::empty({c.M, 3}, opts);
+  at::Tensor e_colors = at::empty({c.M, c.D}, opts), e_opac = at::empty({c.M}, opts);
   const bool has_bg = c.backgrounds.defined();
-  at::Tensor e_bg = has_bg ? at::zeros({c.I * tiles, c.D}, opts) : at::Tensor();
+  at::Tensor e_bg = has_bg ? at::empty({c.I * tiles, c.D}, opts) : at::Tensor();
   at::Tensor v_means2d = at::zeros({c.I, c.N, 2}, opts), v_conics = at::zeros({c.I, c.N, 3}, opts);
   at::Tensor v_colors = at::zeros({c.Jc, c.N, c.D}, opts), v_opac = at::zeros({c.Jo, c.N}, opts);
   at::Tensor v_bg = has_bg ? at::zeros({c.I, c.D}, opts) : at::zeros({0}, opts);

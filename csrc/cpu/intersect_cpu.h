@@ -39,30 +39,41 @@ inline double sigma_threshold(T opacity) {
   return L * (1.0 + 1e-4) + 1e-4;
 }
 
+// Half extents (pixels) of the set {d : 1/2 d^T Q d <= L} for conic Q = [[qa, qb], [qb, qc]]:
+// sqrt(2 L (Q^-1)_xx) along x, i.e. sqrt(2 ln(255 o)) standard deviations, padded for rounding.
+// False when the conic is not positive definite or L < 0 (culled).
+inline bool conic_extent(double qa, double qb, double qc, double L, double& rx, double& ry) {
+  const double det = qa * qc - qb * qb;
+  if (!(L >= 0) || !(det > 0) || !(qa > 0)) return false;
+  rx = std::sqrt(2.0 * L * (qc / det)) * (1.0 + 1e-6) + 1e-3;
+  ry = std::sqrt(2.0 * L * (qa / det)) * (1.0 + 1e-6) + 1e-3;
+  return std::isfinite(rx) && std::isfinite(ry);
+}
+
+// Pixel range [x0, x1] x [y0, y1] (inclusive, clipped to [lo, hi]) whose centres lie within the
+// extent; false when empty. Pixel column j has its centre at j + 0.5.
+inline bool pixel_range(double m, double r, int64_t lo, int64_t hi, int64_t& p0, int64_t& p1) {
+  const double j0 = std::ceil(m - r - 0.5), j1 = std::floor(m + r - 0.5);
+  if (!(j1 >= double(lo)) || !(j0 <= double(hi)) || j0 > j1) return false;
+  p0 = int64_t(std::max(j0, double(lo)));
+  p1 = int64_t(std::min(j1, double(hi)));
+  return true;
+}
+
 // Tile rectangle [x0, x1) x [y0, y1) of Gaussian n in image i; false when it touches no tile.
-// The extent is conservative and opacity aware: the set {d : 1/2 d^T Q d <= L} spans
-// sqrt(2 L (Q^-1)_xx) pixels along x, i.e. sqrt(2 ln(255 o)) standard deviations.
+// The extent is conservative and opacity aware (see conic_extent), so every pixel where
+// alpha >= 1/255 lies in a listed tile.
 template <typename T>
 inline bool tile_rect(const IntersectArgs<T>& a, int64_t i, int64_t n, int64_t r[4]) {
   const int64_t in = i * a.N + n;
   if (a.radii[in] <= 0) return false;
   const int64_t row = i / (a.I / a.J);
   const double L = sigma_threshold(a.opacities[row * a.N + n]);
-  if (L < 0) return false;
-  const double qa = a.conics[in * 3 + 0], qb = a.conics[in * 3 + 1], qc = a.conics[in * 3 + 2];
-  const double det = qa * qc - qb * qb;
-  if (!(det > 0) || !(qa > 0)) return false;
-  const double sxx = qc / det, syy = qa / det;  // Sigma2D diagonal
-  const double rx = std::sqrt(2.0 * L * sxx) * (1.0 + 1e-6) + 1e-3;
-  const double ry = std::sqrt(2.0 * L * syy) * (1.0 + 1e-6) + 1e-3;
-  const double mx = a.means2d[in * 2 + 0], my = a.means2d[in * 2 + 1];
-  if (!std::isfinite(mx) || !std::isfinite(my) || !std::isfinite(rx) || !std::isfinite(ry)) return false;
-  // Pixel column j (centre j + 0.5) is inside when |j + 0.5 - mx| <= rx.
-  const double jx0 = std::ceil(mx - rx - 0.5), jx1 = std::floor(mx + rx - 0.5);
-  const double jy0 = std::ceil(my - ry - 0.5), jy1 = std::floor(my + ry - 0.5);
-  if (jx1 < 0 || jy1 < 0 || jx0 > double(a.width - 1) || jy0 > double(a.height - 1) || jx0 > jx1 || jy0 > jy1) return false;
-  const int64_t px0 = int64_t(std::max(jx0, 0.0)), px1 = int64_t(std::min(jx1, double(a.width - 1)));
-  const int64_t py0 = int64_t(std::max(jy0, 0.0)), py1 = int64_t(std::min(jy1, double(a.height - 1)));
+  double rx, ry;
+  if (!conic_extent(a.conics[in * 3 + 0], a.conics[in * 3 + 1], a.conics[in * 3 + 2], L, rx, ry)) return false;
+  int64_t px0, px1, py0, py1;
+  if (!pixel_range(a.means2d[in * 2 + 0], rx, 0, a.width - 1, px0, px1)) return false;
+  if (!pixel_range(a.means2d[in * 2 + 1], ry, 0, a.height - 1, py0, py1)) return false;
   r[0] = px0 / a.tile_size; r[1] = px1 / a.tile_size + 1;
   r[2] = py0 / a.tile_size; r[3] = py1 / a.tile_size + 1;
   return true;

@@ -38,18 +38,21 @@ struct RasterArgs {
   int64_t range_end(int64_t item) const { return item + 1 < I * tiles() ? tile_offsets[item + 1] : M; }
 };
 
-// One tile's Gaussians gathered into contiguous arrays (structure of arrays) in blend order.
+// One tile's Gaussians gathered into contiguous arrays (structure of arrays) in blend order,
+// with each Gaussian's pixel box inside the tile (from the same conservative extent as the binning).
 template <typename T>
 struct TileList {
   std::vector<T> mx, my, qa, qb, qc, op, thr, col;
   std::vector<int32_t> id;
+  std::vector<int32_t> box;  // [size, 4]: x0, x1, y0, y1 tile-local inclusive; x0 > x1 when empty
   int64_t size = 0;
 
-  void gather(const RasterArgs<T>& a, int64_t image, int64_t begin, int64_t end, bool with_colors) {
+  void gather(const RasterArgs<T>& a, int64_t image, int64_t begin, int64_t end, int64_t tx0, int64_t ty0,
+              int64_t tw, int64_t th) {
     size = end - begin;
     mx.resize(size); my.resize(size); qa.resize(size); qb.resize(size); qc.resize(size);
-    op.resize(size); thr.resize(size); id.resize(size);
-    if (with_colors) col.resize(size * a.D);
+    op.resize(size); thr.resize(size); id.resize(size); box.resize(size * 4);
+    col.resize(size * a.D);
     const int64_t crow = image / (a.I / a.Jc), orow = image / (a.I / a.Jo);
     for (int64_t k = 0; k < size; ++k) {
       const int64_t n = a.flat_ids[begin + k];
@@ -61,17 +64,25 @@ struct TileList {
       qb[k] = a.conics[in * 3 + 1];
       qc[k] = a.conics[in * 3 + 2];
       op[k] = a.opacities[orow * a.N + n];
-      thr[k] = T(sigma_threshold(op[k]));
-      if (with_colors) {
-        const T* src = a.colors + (crow * a.N + n) * a.D;
-        std::copy(src, src + a.D, col.data() + k * a.D);
+      const double L = sigma_threshold(op[k]);
+      thr[k] = T(L);
+      double rx, ry;
+      int64_t x0, x1, y0, y1;
+      int32_t* b = box.data() + k * 4;
+      if (conic_extent(qa[k], qb[k], qc[k], L, rx, ry) && pixel_range(mx[k], rx, tx0, tx0 + tw - 1, x0, x1) &&
+          pixel_range(my[k], ry, ty0, ty0 + th - 1, y0, y1)) {
+        b[0] = int32_t(x0 - tx0); b[1] = int32_t(x1 - tx0); b[2] = int32_t(y0 - ty0); b[3] = int32_t(y1 - ty0);
+      } else {
+        b[0] = 1; b[1] = 0; b[2] = 1; b[3] = 0;
       }
+      const T* src = a.colors + (crow * a.N + n) * a.D;
+      std::copy(src, src + a.D, col.data() + k * a.D);
     }
   }
 };
 
 // Evaluates Gaussian k of the list at pixel centre (px, py). Returns alpha (clamped) or 0 when
-// the Gaussian is skipped there (alpha < 1/255); also returns sigma-side terms for the backward.
+// the Gaussian is skipped there (alpha < 1/255); also returns the offsets and exp(-sigma).
 template <typename T>
 inline T eval_alpha(const TileList<T>& g, int64_t k, T px, T py, T& dx, T& dy, T& gauss) {
   dx = g.mx[k] - px;
@@ -85,6 +96,49 @@ inline T eval_alpha(const TileList<T>& g, int64_t k, T px, T py, T& dx, T& dy, T
   return alpha;
 }
 
+// One contribution of Gaussian k (tile list position) to tile pixel p, recorded by the backward's
+// forward replay in blend order: trans is T_i (before this Gaussian), gauss = exp(-sigma).
+template <typename T>
+struct Contribution {
+  int32_t k;
+  int32_t p;
+  T gauss;
+  T trans;
+};
+
+// Shared tile traversal: Gaussians front to back, each over the pixels of its box only; per-pixel
+// transmittance and a "done" flag implement the stop rule exactly as a per-pixel loop would.
+// on_hit(k, p, alpha, gauss, trans) is called for every blended (Gaussian, pixel) pair in order.
+template <typename T, typename OnHit>
+inline void traverse_tile(const TileList<T>& g, int64_t x0, int64_t y0, int64_t tw, int64_t th, T* trans,
+                          uint8_t* done, OnHit&& on_hit) {
+  const int64_t npix = tw * th;
+  std::fill(trans, trans + npix, T(1));
+  std::fill(done, done + npix, uint8_t(0));
+  int64_t ndone = 0;
+  for (int64_t k = 0; k < g.size && ndone < npix; ++k) {
+    const int32_t* b = g.box.data() + k * 4;
+    for (int64_t ly = b[2]; ly <= b[3]; ++ly) {
+      const T py = T(y0 + ly) + T(0.5);
+      for (int64_t lx = b[0]; lx <= b[1]; ++lx) {
+        const int64_t p = ly * tw + lx;
+        if (done[p]) continue;
+        T dx, dy, gauss;
+        const T alpha = eval_alpha(g, k, T(x0 + lx) + T(0.5), py, dx, dy, gauss);
+        if (alpha == T(0)) continue;
+        const T next = trans[p] * (T(1) - alpha);
+        if (next < T(kTransmittanceMin)) {
+          done[p] = 1;
+          ++ndone;
+          continue;
+        }
+        on_hit(k, p, alpha, gauss, trans[p]);
+        trans[p] = next;
+      }
+    }
+  }
+}
+
 // Forward outputs: out_colors [I,H,W,D], out_alphas [I,H,W], and when K > 0 topk_ids [I,H,W,K]
 // (int32 Gaussian index, -1 where empty) and topk_weights [I,H,W,K] (alpha_i T_i, decreasing,
 // ties keep the front-most, 0 where empty).
@@ -94,60 +148,64 @@ void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_
   const int64_t tx = a.tiles_x(), tiles = a.tiles(), ts = a.tile_size, D = a.D;
   pf(a.I * tiles, 1, [&](int64_t begin, int64_t end) {
     TileList<T> g;
+    std::vector<T> trans(ts * ts);
+    std::vector<uint8_t> done(ts * ts);
+    std::vector<int32_t> kcount(ts * ts);
     for (int64_t item = begin; item < end; ++item) {
       const int64_t image = item / tiles, t = item % tiles;
       const int64_t x0 = (t % tx) * ts, y0 = (t / tx) * ts;
-      const int64_t x1 = std::min(x0 + ts, a.width), y1 = std::min(y0 + ts, a.height);
-      g.gather(a, image, a.tile_offsets[item], a.range_end(item), true);
-      const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
-      for (int64_t y = y0; y < y1; ++y) {
-        for (int64_t x = x0; x < x1; ++x) {
-          const int64_t pix = (image * a.height + y) * a.width + x;
-          T* out = out_colors + pix * D;
-          std::fill(out, out + D, T(0));
-          int32_t* kid = K > 0 ? topk_ids + pix * K : nullptr;
-          T* kw = K > 0 ? topk_weights + pix * K : nullptr;
-          if (K > 0) {
-            std::fill(kid, kid + K, int32_t(-1));
-            std::fill(kw, kw + K, T(0));
-          }
-          int64_t kcount = 0;
-          const T px = T(x) + T(0.5), py = T(y) + T(0.5);
-          T trans = T(1);
-          for (int64_t k = 0; k < g.size; ++k) {
-            T dx, dy, gauss;
-            const T alpha = eval_alpha(g, k, px, py, dx, dy, gauss);
-            if (alpha == T(0)) continue;
-            const T next = trans * (T(1) - alpha);
-            if (next < T(kTransmittanceMin)) break;
-            const T w = alpha * trans;
-            const T* c = g.col.data() + k * D;
-#pragma omp simd
-            for (int64_t d = 0; d < D; ++d) out[d] += w * c[d];
-            if (K > 0 && (kcount < K || w > kw[K - 1])) {
-              // Insert after every kept weight >= w: equal weights keep the front-most first.
-              int64_t pos = kcount < K ? kcount++ : K - 1;
-              while (pos > 0 && kw[pos - 1] < w) {
-                kw[pos] = kw[pos - 1];
-                kid[pos] = kid[pos - 1];
-                --pos;
-              }
-              kw[pos] = w;
-              kid[pos] = g.id[k];
-            }
-            trans = next;
-          }
-          if (bg)
-            for (int64_t d = 0; d < D; ++d) out[d] += trans * bg[d];
-          out_alphas[pix] = T(1) - trans;
+      const int64_t tw = std::min(ts, a.width - x0), th = std::min(ts, a.height - y0);
+      g.gather(a, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
+      auto pixel_index = [&](int64_t p) { return (image * a.height + y0 + p / tw) * a.width + x0 + p % tw; };
+      for (int64_t p = 0; p < tw * th; ++p) {
+        const int64_t pix = pixel_index(p);
+        std::fill(out_colors + pix * D, out_colors + (pix + 1) * D, T(0));
+        if (K > 0) {
+          std::fill(topk_ids + pix * K, topk_ids + (pix + 1) * K, int32_t(-1));
+          std::fill(topk_weights + pix * K, topk_weights + (pix + 1) * K, T(0));
         }
+      }
+      std::fill(kcount.begin(), kcount.end(), 0);
+      traverse_tile(g, x0, y0, tw, th, trans.data(), done.data(), [&](int64_t k, int64_t p, T alpha, T, T tr) {
+        const int64_t pix = pixel_index(p);
+        const T w = alpha * tr;
+        T* out = out_colors + pix * D;
+        const T* c = g.col.data() + k * D;
+#pragma omp simd
+        for (int64_t d = 0; d < D; ++d) out[d] += w * c[d];
+        if (K > 0) {
+          T* kw = topk_weights + pix * K;
+          int32_t* kid = topk_ids + pix * K;
+          int32_t& cnt = kcount[p];
+          if (cnt < K || w > kw[K - 1]) {
+            // Insert after every kept weight >= w: equal weights keep the front-most first.
+            int64_t pos = cnt < K ? cnt++ : K - 1;
+            while (pos > 0 && kw[pos - 1] < w) {
+              kw[pos] = kw[pos - 1];
+              kid[pos] = kid[pos - 1];
+              --pos;
+            }
+            kw[pos] = w;
+            kid[pos] = g.id[k];
+          }
+        }
+      });
+      const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
+      for (int64_t p = 0; p < tw * th; ++p) {
+        const int64_t pix = pixel_index(p);
+        if (bg) {
+          T* out = out_colors + pix * D;
+          for (int64_t d = 0; d < D; ++d) out[d] += trans[p] * bg[d];
+        }
+        out_alphas[pix] = T(1) - trans[p];
       }
     }
   });
 }
 
 // Per-intersection gradient buffers written by the backward's tile pass (row e = entry e of
-// flat_ids), reduced afterwards into per-Gaussian gradients in a fixed order.
+// flat_ids; every row is written exactly once, so they need no zeroing), reduced afterwards into
+// per-Gaussian gradients in a fixed order.
 template <typename T>
 struct EntryGrads {
   T* v_means2d;    // [M, 2]
@@ -157,83 +215,89 @@ struct EntryGrads {
   T* v_bg_tiles;   // [I * tiles, D] background gradient per tile (nullptr when no backgrounds)
 };
 
-// Backward tile pass. Each pixel's front-to-back list is recomputed exactly as in the forward
-// (same clamp, skip and stop rules, same float operations), so T_i is the forward's T_i bit for
-// bit; nothing is recovered by dividing T by (1 - alpha). The suffix sums run in double.
-// v_out [I,H,W,D], v_alpha [I,H,W]. All EntryGrads buffers must be zero on entry.
+// Backward tile pass. The forward is replayed exactly (same traversal, clamp, skip and stop rules,
+// same float operations), recording every contribution with its T_i, so T_i is the forward's T_i
+// bit for bit: nothing is recovered by dividing T by (1 - alpha). The contributions are then
+// walked back to front with per-pixel suffix sums in double.
+// v_out [I,H,W,D], v_alpha [I,H,W].
 template <typename T, typename ParallelFor>
 void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const EntryGrads<T>& eg,
                               ParallelFor&& pf) {
   const int64_t tx = a.tiles_x(), tiles = a.tiles(), ts = a.tile_size, D = a.D;
   pf(a.I * tiles, 1, [&](int64_t begin, int64_t end) {
     TileList<T> g;
-    std::vector<int64_t> hit_k;
-    std::vector<T> hit_alpha, hit_T;
+    std::vector<T> trans(ts * ts), vcol(D);
+    std::vector<uint8_t> done(ts * ts);
+    std::vector<double> suffix(ts * ts);
+    std::vector<Contribution<T>> log;
     for (int64_t item = begin; item < end; ++item) {
       const int64_t image = item / tiles, t = item % tiles;
       const int64_t x0 = (t % tx) * ts, y0 = (t / tx) * ts;
-      const int64_t x1 = std::min(x0 + ts, a.width), y1 = std::min(y0 + ts, a.height);
+      const int64_t tw = std::min(ts, a.width - x0), th = std::min(ts, a.height - y0);
       const int64_t e0 = a.tile_offsets[item];
-      g.gather(a, image, e0, a.range_end(item), true);
-      hit_k.resize(g.size); hit_alpha.resize(g.size); hit_T.resize(g.size);
+      g.gather(a, image, e0, a.range_end(item), x0, y0, tw, th);
+      auto pixel_index = [&](int64_t p) { return (image * a.height + y0 + p / tw) * a.width + x0 + p % tw; };
+      log.clear();
+      traverse_tile(g, x0, y0, tw, th, trans.data(), done.data(), [&](int64_t k, int64_t p, T, T gauss, T tr) {
+        log.push_back({int32_t(k), int32_t(p), gauss, tr});
+      });
       const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
       T* vbg = eg.v_bg_tiles ? eg.v_bg_tiles + item * D : nullptr;
-      for (int64_t y = y0; y < y1; ++y) {
-        for (int64_t x = x0; x < x1; ++x) {
-          const int64_t pix = (image * a.height + y) * a.width + x;
-          const T px = T(x) + T(0.5), py = T(y) + T(0.5);
-          // Forward replay: which Gaussians contributed, with their alpha and T.
-          int64_t hits = 0;
-          T trans = T(1);
-          for (int64_t k = 0; k < g.size; ++k) {
-            T dx, dy, gauss;
-            const T alpha = eval_alpha(g, k, px, py, dx, dy, gauss);
-            if (alpha == T(0)) continue;
-            const T next = trans * (T(1) - alpha);
-            if (next < T(kTransmittanceMin)) break;
-            hit_k[hits] = k; hit_alpha[hits] = alpha; hit_T[hits] = trans;
-            ++hits;
-            trans = next;
-          }
-          const T* gout = v_out + pix * D;
-          const double g_alpha = double(v_alpha[pix]);
-          const double t_final = double(trans);
-          double g_bg = 0;
-          if (bg) {
-            for (int64_t d = 0; d < D; ++d) g_bg += double(gout[d]) * double(bg[d]);
-            for (int64_t d = 0; d < D; ++d) vbg[d] += gout[d] * trans;
-          }
-          // suffix = sum_{j > i} (g . c_j) w_j + T_final (g . bg) - g_alpha T_final
-          double suffix = t_final * g_bg - g_alpha * t_final;
-          for (int64_t h = hits - 1; h >= 0; --h) {
-            const int64_t k = hit_k[h];
-            const T alpha = hit_alpha[h], Ti = hit_T[h];
-            const T w = alpha * Ti;
-            const T* c = g.col.data() + k * D;
-            T* vc = eg.v_colors + (e0 + k) * D;
-            T gc = 0;
-#pragma omp simd reduction(+ : gc)
-            for (int64_t d = 0; d < D; ++d) {
-              gc += gout[d] * c[d];
-              vc[d] += gout[d] * w;
-            }
-            const double v_a = double(Ti) * double(gc) - suffix / (1.0 - double(alpha));
-            suffix += double(gc) * double(w);
-            T dx, dy, gauss;
-            eval_alpha(g, k, px, py, dx, dy, gauss);
-            const T raw = g.op[k] * gauss;
-            if (!(raw <= T(kAlphaMax))) continue;  // clamped: alpha does not depend on o or sigma
-            eg.v_opacities[e0 + k] += T(v_a * double(gauss));
-            const T v_sigma = T(-v_a * double(raw));
-            T* vm = eg.v_means2d + (e0 + k) * 2;
-            vm[0] += v_sigma * (g.qa[k] * dx + g.qb[k] * dy);
-            vm[1] += v_sigma * (g.qb[k] * dx + g.qc[k] * dy);
-            T* vq = eg.v_conics + (e0 + k) * 3;
-            vq[0] += v_sigma * T(0.5) * dx * dx;
-            vq[1] += v_sigma * dx * dy;
-            vq[2] += v_sigma * T(0.5) * dy * dy;
+      if (vbg) std::fill(vbg, vbg + D, T(0));
+      // suffix_p = sum_{j > i} (g . c_j) w_j + T_final (g . bg) - g_alpha T_final
+      for (int64_t p = 0; p < tw * th; ++p) {
+        const int64_t pix = pixel_index(p);
+        const T* gout = v_out + pix * D;
+        double g_bg = 0;
+        if (bg) {
+          for (int64_t d = 0; d < D; ++d) {
+            g_bg += double(gout[d]) * double(bg[d]);
+            vbg[d] += gout[d] * trans[p];
           }
         }
+        suffix[p] = double(trans[p]) * (g_bg - double(v_alpha[pix]));
+      }
+      // Walk the contributions back to front; they are grouped by Gaussian (blend order).
+      int64_t pos = int64_t(log.size()) - 1;
+      for (int64_t k = g.size - 1; k >= 0; --k) {
+        std::fill(vcol.begin(), vcol.end(), T(0));
+        double vo = 0, vmx = 0, vmy = 0, vqa = 0, vqb = 0, vqc = 0;
+        const T* c = g.col.data() + k * D;
+        for (; pos >= 0 && log[pos].k == k; --pos) {
+          const Contribution<T>& h = log[pos];
+          const int64_t pix = pixel_index(h.p);
+          const T* gout = v_out + pix * D;
+          const T raw = g.op[k] * h.gauss;
+          const T alpha = std::min(T(kAlphaMax), raw);
+          const T w = alpha * h.trans;
+          T gc = 0;
+          T* vc = vcol.data();
+#pragma omp simd reduction(+ : gc)
+          for (int64_t d = 0; d < D; ++d) {
+            gc += gout[d] * c[d];
+            vc[d] += gout[d] * w;
+          }
+          const double v_a = double(h.trans) * double(gc) - suffix[h.p] / (1.0 - double(alpha));
+          suffix[h.p] += double(gc) * double(w);
+          if (!(raw <= T(kAlphaMax))) continue;  // clamped: alpha does not depend on o or sigma
+          vo += v_a * double(h.gauss);
+          const double v_sigma = -v_a * double(raw);
+          const double dx = double(g.mx[k]) - (double(x0 + h.p % tw) + 0.5);
+          const double dy = double(g.my[k]) - (double(y0 + h.p / tw) + 0.5);
+          vmx += v_sigma * (double(g.qa[k]) * dx + double(g.qb[k]) * dy);
+          vmy += v_sigma * (double(g.qb[k]) * dx + double(g.qc[k]) * dy);
+          vqa += v_sigma * 0.5 * dx * dx;
+          vqb += v_sigma * dx * dy;
+          vqc += v_sigma * 0.5 * dy * dy;
+        }
+        const int64_t e = e0 + k;
+        std::copy(vcol.begin(), vcol.end(), eg.v_colors + e * D);
+        eg.v_opacities[e] = T(vo);
+        eg.v_means2d[e * 2 + 0] = T(vmx);
+        eg.v_means2d[e * 2 + 1] = T(vmy);
+        eg.v_conics[e * 3 + 0] = T(vqa);
+        eg.v_conics[e * 3 + 1] = T(vqb);
+        eg.v_conics[e * 3 + 2] = T(vqc);
       }
     }
   });
