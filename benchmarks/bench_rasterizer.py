@@ -343,7 +343,7 @@ def run_all(args) -> dict:
                             "reset (/proc/self/clear_refs) after imports and scene loading, minus the RSS at "
                             "that point ('peak − base'); the lifetime getrusage ru_maxrss is in the JSON too",
            "sgemm_gflops": {str(t): measure_sgemm(t) for t in (1, 2)}, "runs": []}
-    cache = os.path.join(args.out, ".scene_cache")
+    cache = os.path.join(tempfile.gettempdir(), "geal_splat_bench_scenes")  # regenerable, kept out of the repo
     os.makedirs(cache, exist_ok=True)
     oracle_deadline = None
     for cfg in tqdm(cfgs, desc="benchmarks", unit="cfg"):

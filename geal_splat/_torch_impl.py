@@ -219,7 +219,8 @@ def composite_dense(
         width, height: image size.
         backgrounds: added as T_final · background; None means zero.
         topk: number of top contributors per pixel to return (0: none).
-        checkpoint_chunks: recompute each pixel chunk in backward instead of storing it.
+        checkpoint_chunks: when the image needs several chunks, recompute each in backward instead
+            of storing its [pixels, Gaussians] intermediates.
 
     Returns:
         dict with ``colors`` [..., C, H, W, D], ``alphas`` [..., C, H, W, 1] (= 1 − T_final),
@@ -252,6 +253,8 @@ def composite_dense(
         g_m2d, g_con, g_opa, g_feat = m2d[cam][order], con[cam][order], opa[cam][order], feat[cam][order]
         n = order.numel()
         chunk = max(1, _CHUNK_ELEMENTS // max(n, n_chan, 1))
+        # One chunk is already within the memory bound: checkpointing it would only cost time.
+        recompute = need_grad and checkpoint_chunks and n_pix > chunk
         pieces = []
         for start in range(0, n_pix, chunk):
             pix = pix_all[start : start + chunk]
@@ -259,7 +262,7 @@ def composite_dense(
                 p = pix.shape[0]
                 pieces.append((feat.new_zeros(p, n_chan), feat.new_ones(p), feat.new_zeros(p, topk),
                                torch.full((p, topk), -1, dtype=torch.long)))
-            elif need_grad and checkpoint_chunks:
+            elif recompute:
                 pieces.append(checkpoint(_composite_chunk, pix, g_m2d, g_con, g_opa, g_feat, topk, use_reentrant=False))
             else:
                 pieces.append(_composite_chunk(pix, g_m2d, g_con, g_opa, g_feat, topk))

@@ -76,13 +76,21 @@ def run_both(scene, grad_inputs=GRAD_INPUTS, seed=1, oracle_dtype=torch.float64,
         inputs = {k: (v.to(dtype) if dtype is not None and torch.is_tensor(v) else v) for k, v in scene.items()}
         leaves = {k: inputs[k].detach().clone().requires_grad_(True) for k in names}
         inputs.update(leaves)
-        render, alphas, meta = impl(**inputs, **kwargs)
-        if cot is None:  # the same cotangents for both implementations
-            g = torch.Generator().manual_seed(seed)
-            cot = (torch.randn(render.shape, generator=g, dtype=torch.float64),
-                   torch.randn(alphas.shape, generator=g, dtype=torch.float64))
-        loss = (render * cot[0].to(render.dtype)).sum() + (alphas * cot[1].to(alphas.dtype)).sum()
-        grads = torch.autograd.grad(loss, [leaves[k] for k in names], allow_unused=True)
+        # The kernel runs with torch's default threads; the oracle's many small elementwise ops run
+        # on one (on a busy machine each 2-thread OpenMP region can stall for a scheduler slice).
+        threads = torch.get_num_threads()
+        if impl is oracle.rasterization:
+            torch.set_num_threads(1)
+        try:
+            render, alphas, meta = impl(**inputs, **kwargs)
+            if cot is None:  # the same cotangents for both implementations
+                g = torch.Generator().manual_seed(seed)
+                cot = (torch.randn(render.shape, generator=g, dtype=torch.float64),
+                       torch.randn(alphas.shape, generator=g, dtype=torch.float64))
+            loss = (render * cot[0].to(render.dtype)).sum() + (alphas * cot[1].to(alphas.dtype)).sum()
+            grads = torch.autograd.grad(loss, [leaves[k] for k in names], allow_unused=True)
+        finally:
+            torch.set_num_threads(threads)
         results.append(dict(render=render.detach(), alphas=alphas.detach(), meta=meta,
                             grads={k: (None if gr is None else gr.detach()) for k, gr in zip(names, grads)}))
     return results[0], results[1]
@@ -312,3 +320,31 @@ def test_equal_depths_composite_in_index_order():
         check(kernel, ref)
         renders.append(ref["render"])
     assert (renders[0] - renders[1]).abs().max() > 1e-3
+
+
+# ------------------------------------------------------- needles, faint Gaussians, float32 drift
+
+
+@pytest.mark.parametrize("tile_size", [8, 16, 32])
+def test_needles_and_faint_gaussians(tile_size):
+    # 125:1 needles reach far along one axis, faint ones (o just above 1/255) barely reach at all:
+    # both test that the opacity-aware tile extent is conservative in every direction.
+    scene = make_scene(n=40, n_cams=2, width=40, height=33, seed=100 + tile_size)
+    scene["scales"] = torch.full((40, 3), 0.004, dtype=torch.float64)
+    scene["scales"][:, 0] = 0.5
+    scene["opacities"][:3] = torch.tensor([0.0045, 0.006, 0.01], dtype=torch.float64)
+    kernel, ref = run_both(scene, render_mode="RGB+ED", topk=3, tile_size=tile_size)
+    check(kernel, ref)
+    torch.testing.assert_close(kernel["meta"]["topk_ids"], ref["meta"]["topk_ids"])
+
+
+def test_float32_heavy_overlap_gradients_do_not_drift():
+    # SPEC §2: recovering T by dividing by (1 − α) with α up to 0.99 drifts in float32. Eighty
+    # near-opaque Gaussians per pixel make any such drift visible against the float64 oracle.
+    scene = make_scene(n=80, n_cams=2, width=24, height=20, spread=0.25, opacity_range=(0.9, 1.0), seed=12,
+                       dtype=torch.float32)
+    scene["scales"] = scene["scales"] * 0 + torch.tensor([0.25, 0.15, 0.2])
+    scene["opacities"][:40] = 1.0
+    scene["scales"][:4] = 0.7
+    kernel, ref = run_both(scene, render_mode="RGB+ED", topk=4)
+    check(kernel, ref, rtol=1e-4, atol_rel=1e-5, grad_rtol=1e-4, grad_atol_rel=2e-5, min_coverage=0.5)
