@@ -5,7 +5,8 @@ sampling / grouping operators at the model's own sizes.
 The step is the trainer's own (geal.train.StageRunner.losses_of, then backward and Adam), run on a
 real batch. Parts are timed from the inside, without changing what runs:
 
-- the 2D backbone and PointNet++ with forward pre/post hooks on their modules;
+- the 2D backbone and PointNet++ with forward pre/post hooks on their modules, the text encoder by
+  wrapping its ``encode_hidden`` method on the instance (removed afterwards);
 - the rasterizer by wrapping ``geal_splat.rasterization`` (the one entry point geal.render calls)
   with a timer that calls the real function;
 - regions nest (the depth renders run inside ``backbone_features``), so every region reports its
@@ -90,9 +91,20 @@ def instrument(model: torch.nn.Module, timer: _RegionTimer):
     """Hooks the model's parts and the rasterizer into ``timer`` for the duration of the block."""
     import geal_splat
 
-    handles = []
+    handles, patched = [], []
     for part, modules in find_parts(model).items():
         for module in modules:
+            if hasattr(module, "encode_hidden"):
+                # The text encoder is called through encode_hidden, not forward: time that method.
+                method = module.encode_hidden
+
+                def timed(*args, _method=method, _part=part, **kwargs):
+                    with timer.region(_part):
+                        return _method(*args, **kwargs)
+
+                module.encode_hidden = timed
+                patched.append(module)
+                continue
             handles.append(module.register_forward_pre_hook(lambda m, a, part=part: timer.enter(part)))
             handles.append(module.register_forward_hook(lambda m, a, o: timer.exit()))
     real = geal_splat.rasterization
@@ -106,12 +118,14 @@ def instrument(model: torch.nn.Module, timer: _RegionTimer):
         yield
     finally:
         geal_splat.rasterization = real
+        for module in patched:
+            del module.encode_hidden  # back to the class's method
         for handle in handles:
             handle.remove()
 
 
-def time_stage2_steps(model, batch: dict, steps: int = 3, warmup: int = 1, consistency_weight: float = 0.1,
-                      lr: float = 1e-4, progress: bool = True) -> dict:
+def time_stage2_steps(model, batch: dict, steps: int = 3, warmup: int = 1, stage_cfg=None,
+                      progress: bool = True) -> dict:
     """Times ``steps`` stage-2 training steps (after ``warmup`` untimed ones) on ``batch``.
 
     The 2D backbone's features are computed in every step (the cold, uncached step; with the on-disk
@@ -122,8 +136,7 @@ def time_stage2_steps(model, batch: dict, steps: int = 3, warmup: int = 1, consi
         batch: collate_samples output: "points" [B, N, 3], "mask" [B, N], "question", "object_class".
         steps: timed steps.
         warmup: untimed steps first (allocations, thread pools).
-        consistency_weight: weight of the CAM loss (SPEC §4: 0.1).
-        lr: Adam learning rate.
+        stage_cfg: geal.config.StageConfig of stage 2 (loss weights, Adam settings); default SPEC §4's.
         progress: show a tqdm bar.
 
     Returns:
@@ -133,13 +146,13 @@ def time_stage2_steps(model, batch: dict, steps: int = 3, warmup: int = 1, consi
     from tqdm import tqdm
 
     from geal.config import StageConfig
-    from geal.train import StageRunner, _set_train_mode
+    from geal.train import StageRunner, build_optimizer
 
-    stage_cfg = StageConfig(consistency_weight=consistency_weight, lr=lr, batch_size=len(batch["question"]))
+    stage_cfg = stage_cfg or StageConfig()
     trainable = model.set_stage(2)
-    optimizer = torch.optim.Adam([p for p in trainable if p.requires_grad], lr=lr)
+    optimizer, _ = build_optimizer(model, trainable, stage_cfg)  # the trainer's own Adam
     runner = StageRunner(model, 2, stage_cfg, cache=None, target_cache=None, device=torch.device("cpu"))
-    _set_train_mode(model, 2)
+    model.train()  # GEAL.train keeps the parts set_stage froze in eval mode
     per_step = []
     for index in tqdm(range(warmup + steps), desc="stage-2 steps", disable=not progress, leave=False):
         timer = _RegionTimer()

@@ -45,7 +45,7 @@ def synth_batch(batch_size: int, seed: int = 0) -> dict:
     from geal.data.synth import generate
 
     with tempfile.TemporaryDirectory(prefix="geal-bench-") as folder:
-        generate(folder, num_objects=max(4, batch_size), seed=seed, fmt="laso")
+        generate(folder, num_objects=max(4, batch_size), seed=seed, fmt="laso", progress=False)
         dataset = open_dataset(folder, "train", training=True, seed=seed)
         if len(dataset) == 0:
             raise RuntimeError("geal-synth produced an empty training split")
@@ -83,7 +83,7 @@ def run(args) -> int:
         model = GEAL(model_config)
         batch = synth_batch(args.batch_size)
         step = time_stage2_steps(model, batch, steps=args.steps, warmup=1, progress=not args.no_progress,
-                                 consistency_weight=run_config.stage2.consistency_weight)
+                                 stage_cfg=run_config.stage2)
         results["stage2_step"] = step
         markdown.append(timing_markdown(step))
     if "point_ops" in args.what:
