@@ -162,18 +162,15 @@ def write_piad_file(path, shape_id: str, object_class: str, points, scores) -> P
 def _format_rows(prefix: str, points: np.ndarray, scores: np.ndarray) -> str:
     """The file's text: coordinates with 6 decimals, scores with 5.
 
-    Scores repeat a lot (most are 0 or 1), so each distinct quantised score is formatted once and
-    looked up; this makes writing several times faster than formatting row by row.
+    An object carries few of the 17 affordances: the all-zero columns are written as a constant
+    in a per-file row template, so only the coordinates and the used columns are formatted per row
+    (twice as fast as formatting all 20 numbers, for the same text).
     """
-    count = len(points)
-    coords = np.array(["%.6f" % value for value in points.astype(np.float64).ravel().tolist()],
-                      dtype=object).reshape(count, 3)
-    quantised = np.rint(scores.astype(np.float64) * 1e5).astype(np.int64)
-    distinct, inverse = np.unique(quantised, return_inverse=True)
-    texts = np.array(["%.5f" % (value / 1e5) for value in distinct.tolist()], dtype=object)
-    table = np.concatenate([np.full((count, 1), prefix, dtype=object), coords,
-                            texts[inverse.reshape(-1)].reshape(count, -1)], axis=1)
-    return "\n".join(" ".join(row) for row in table.tolist()) + "\n"
+    used = set(np.flatnonzero(scores.any(axis=0)).tolist())
+    template = " ".join([prefix, "%.6f %.6f %.6f"] +
+                        ["%.5f" if column in used else "0.00000" for column in range(scores.shape[1])])
+    data = np.concatenate([points.astype(np.float64), scores[:, sorted(used)].astype(np.float64)], axis=1)
+    return "\n".join([template % tuple(row) for row in data.tolist()]) + "\n"
 
 
 def piad_file_path(root, split: str, object_class: str, index: int, setting: str = "seen") -> Path:

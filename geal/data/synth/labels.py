@@ -73,11 +73,15 @@ def soft_scores(points, normals, part_names, point_part, parts, sigma_fraction=S
     sigma = sigma_fraction * radius
     # beyond this distance the score is below ZERO_BELOW anyway: bounding the search saves time
     reach = sigma * np.sqrt(2.0 * np.log(1.0 / ZERO_BELOW))
-    distance, nearest = cKDTree(source).query(points, k=1, distance_upper_bound=reach)
+    # only points off the parts need a search (the parts score 1); an unbalanced tree builds faster
+    others = np.flatnonzero(~on_parts)
+    tree = cKDTree(source, balanced_tree=False, compact_nodes=False)
+    distance, nearest = tree.query(points[others], k=1, distance_upper_bound=reach)
     found = np.isfinite(distance)
+    others, distance, nearest = others[found], distance[found], nearest[found]
     scores = np.zeros(len(points), dtype=np.float32)
-    facing = (1.0 + np.einsum("ij,ij->i", normals[found], source_normals[nearest[found]])) / 2.0
-    scores[found] = np.exp(-(distance[found] ** 2) / (2.0 * sigma ** 2)) * facing
+    facing = (1.0 + np.einsum("ij,ij->i", normals[others], source_normals[nearest])) / 2.0
+    scores[others] = np.exp(-(distance ** 2) / (2.0 * sigma ** 2)) * facing
     scores[on_parts] = 1.0
     scores[scores < ZERO_BELOW] = 0.0
     return scores

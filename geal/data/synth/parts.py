@@ -5,6 +5,8 @@ flat thing lying on it. Every primitive is created by ``trimesh.creation`` in it
 placed; some are split by face orientation into sub-parts (the inside and outside of a tube, the top
 of a box), so that e.g. "interior" and "body" of a mug are different parts.
 """
+import functools
+
 import numpy as np
 import trimesh
 
@@ -16,6 +18,19 @@ _AXES = {"y": _Z_TO_Y, "x": _Z_TO_X, "z": np.eye(4)}
 # trimesh.creation.box costs ~1 ms, mostly validation we do not need).
 _UNIT_BOX = (np.asarray(trimesh.creation.box(extents=(1.0, 1.0, 1.0)).vertices, dtype=np.float64),
              np.asarray(trimesh.creation.box(extents=(1.0, 1.0, 1.0)).faces, dtype=np.int64))
+
+
+@functools.lru_cache(maxsize=None)
+def _unit_cylinder(sections: int) -> tuple:
+    """Radius-1, height-1 cylinder along z, built once per section count and then scaled
+    (trimesh.creation.cylinder re-validates the mesh on every call, several ms each)."""
+    mesh = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=sections)
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def _transformed_arrays(vertices, faces, matrix) -> tuple:
+    return (np.asarray(trimesh.transformations.transform_points(vertices, matrix), dtype=np.float64),
+            np.asarray(faces, dtype=np.int64))
 
 
 def _transformed(mesh: trimesh.Trimesh, matrix) -> tuple:
@@ -82,8 +97,8 @@ class PartBuilder:
 
     def cylinder(self, name, radius, height, centre, axis="y", split=None, sections=24, rotation=None):
         """A closed cylinder; ``split`` maps top/bottom/outer to part names (for the y axis)."""
-        vertices, faces = _transformed(trimesh.creation.cylinder(radius=radius, height=height,
-                                                                 sections=sections), _AXES[axis])
+        unit_vertices, faces = _unit_cylinder(sections)
+        vertices, faces = _transformed_arrays(unit_vertices * [radius, radius, height], faces, _AXES[axis])
         if split:
             self._add_split({"default": name, **split}, vertices, faces, centre, rotation,
                             axis=_AXES[axis][:3, 2])
