@@ -209,14 +209,6 @@ def _read_with_trimesh(path, suffix, num_samples, seed):
     return vertices, "cloud"
 
 
-def score_colors(scores: np.ndarray, colormap: str = "viridis") -> np.ndarray:
-    """Maps scores in [0, 1] to RGBA uint8 colours [N, 4] with a matplotlib colour map."""
-    from matplotlib import colormaps
-
-    rgba = colormaps[colormap](np.clip(np.asarray(scores, dtype=np.float64), 0.0, 1.0))
-    return (rgba * 255.0).round().astype(np.uint8)
-
-
 def atomic_write_bytes(path, data: bytes) -> None:
     """Writes ``data`` to ``path`` through a temporary file in the same folder and os.replace, so a
     reader never sees a half-written file."""
@@ -234,16 +226,15 @@ def atomic_write_bytes(path, data: bytes) -> None:
         raise
 
 
-def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray, colormap: str = "viridis") -> dict:
+def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray) -> dict:
     """Writes per-point scores as ``{stem}_scores.npy`` and ``{stem}_scores.ply`` (points coloured by
-    score), atomically.
+    score with geal.pictures' heat-on-grey colours, as in the PNGs), atomically.
 
     Args:
         out_dir: destination folder (created).
         stem: file-name stem.
         points: [N, 3] coordinates to store in the PLY.
         scores: [N] in [0, 1].
-        colormap: matplotlib colour map for the PLY colours.
 
     Returns:
         {"npy": path, "ply": path}
@@ -251,6 +242,8 @@ def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray, col
     import io
 
     import trimesh
+
+    from geal.pictures import score_colors
 
     points = np.asarray(points, dtype=np.float32)
     scores = np.asarray(scores, dtype=np.float32)
@@ -261,6 +254,7 @@ def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray, col
     buffer = io.BytesIO()
     np.save(buffer, scores)
     atomic_write_bytes(npy_path, buffer.getvalue())
-    cloud = trimesh.PointCloud(points, colors=score_colors(scores, colormap))
+    rgb = np.clip(np.round(score_colors(np.clip(scores, 0.0, 1.0)) * 255.0), 0, 255).astype(np.uint8)
+    cloud = trimesh.PointCloud(points, colors=np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1))
     atomic_write_bytes(ply_path, cloud.export(file_type="ply"))
     return {"npy": npy_path, "ply": ply_path}

@@ -41,8 +41,7 @@ def run(args) -> int:
     import numpy as np
 
     from geal.pointcloud_io import load_object, write_scores
-    from geal.predict import (check_mode, check_question, load_model, predict_points, render_score_views,
-                              save_views_png)
+    from geal.predict import check_mode, check_question, load_model, predict_points
 
     question = check_question(args.question)  # fail fast, before loading anything heavy
     if args.samples < 64:
@@ -67,9 +66,12 @@ def run(args) -> int:
         paths["indices"] = os.path.join(args.out, f"{stem}_kept_indices.npy")
         atomic_write_bytes(paths["indices"], buffer.getvalue())
     if not args.no_png:
-        images, names = render_score_views(prediction.normalized_points, prediction.scores)
+        from geal.pictures import draw_score_views
+
         title = f"{question}  ({os.path.basename(args.points)}, {len(obj.points)} points, {args.mode} branch)"
-        paths["png"] = save_views_png(os.path.join(args.out, f"{stem}_views.png"), images, names, title)
+        paths["png"] = os.fspath(draw_score_views(prediction.normalized_points, prediction.scores,
+                                                  os.path.join(args.out, f"{stem}_views.png"), title=title,
+                                                  label="affordance score"))
 
     scores = prediction.scores
     print(f"{os.path.basename(args.points)}: {len(scores)} points ({obj.source}), question: {question!r}")
