@@ -1,4 +1,4 @@
-"""`geal data`: write the built-in geal-synth dataset, or summarise any LASO/PIAD folder."""
+"""`geal data`: write the built-in geal-synth dataset, summarise or draw any LASO/PIAD folder."""
 
 
 def add_parser(subparsers):
@@ -29,6 +29,17 @@ def add_parser(subparsers):
     info.add_argument("dir", help="dataset folder (LASO or PIAD format, real or geal-synth)")
     info.add_argument("--setting", choices=("seen", "unseen", "both"), default="both")
     info.set_defaults(func=run)
+
+    preview = actions.add_parser("preview", help="draw samples of a dataset, coloured by their labels, to a PNG",
+                                 description="Draw one panel per (class, affordance) pair of a split, "
+                                             "points coloured by the ground-truth score, with the question.")
+    preview.add_argument("dir", help="dataset folder (LASO or PIAD format)")
+    preview.add_argument("--out", required=True, help="PNG file to write")
+    preview.add_argument("--split", choices=("train", "val", "test"), default="test")
+    preview.add_argument("--setting", choices=("seen", "unseen"), default="seen")
+    preview.add_argument("--count", type=int, default=12, help="number of panels (default 12)")
+    preview.add_argument("--seed", type=int, default=0, help="which samples to draw")
+    preview.set_defaults(func=run)
     parser.set_defaults(func=run)
     return parser
 
@@ -36,7 +47,19 @@ def add_parser(subparsers):
 def run(args) -> int:
     if args.action == "synth":
         return _run_synth(args)
+    if args.action == "preview":
+        return _run_preview(args)
     return _run_info(args)
+
+
+def _run_preview(args) -> int:
+    from geal.data import open_dataset
+    from geal.data.preview import save_preview
+
+    dataset = open_dataset(args.dir, args.split, args.setting)
+    out = save_preview(dataset, args.out, count=args.count, seed=args.seed)
+    print(f"wrote {out} ({min(args.count, len(dataset))} samples of {dataset.description})")
+    return 0
 
 
 def _run_synth(args) -> int:

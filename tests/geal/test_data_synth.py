@@ -155,5 +155,8 @@ def test_cli_synth_and_info(tmp_path, capsys):
     assert main(["data", "info", str(tmp_path / "piad"), "--setting", "seen"]) == 0
     out = capsys.readouterr().out
     assert "piad format" in out and "[seen / train]" in out and "per affordance:" in out
+    png = tmp_path / "preview.png"
+    assert main(["data", "preview", str(tmp_path / "piad"), "--out", str(png), "--split", "train", "--count", "3"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     assert main(["data", "info", str(tmp_path / "nothing")]) == 2
     assert "dataset folder not found" in capsys.readouterr().err
