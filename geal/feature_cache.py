@@ -108,8 +108,8 @@ class FeatureCache:
         memory_bytes: keep up to this many bytes of features in memory as well (0 = disk only).
 
     Attributes:
-        hits: samples served from the cache.
-        misses: samples computed.
+        hits: samples served from the cache (or from another sample of the same batch).
+        misses: distinct entries computed.
     """
 
     def __init__(self, folder: str, model_key: str, dataset_key: str, memory_bytes: int = 1 << 30):
@@ -166,15 +166,18 @@ class FeatureCache:
             raise ValueError(f"values: expected shape [B, N, ...] = {tuple(points.shape[:2])}, got {tuple(values.shape)}")
         keys = [points_key(p) if values is None else points_key(p) + "-" + points_key(v.reshape(v.shape[0], -1))
                 for p, v in zip(points, values if values is not None else points)]
-        per_sample: list = [self._lookup(k) for k in keys]
-        missing = [i for i, f in enumerate(per_sample) if f is None]
+        found = {k: self._lookup(k) for k in dict.fromkeys(keys)}
+        # one computation per distinct missing entry (a batch may hold one cloud several times:
+        # the same object asked about several affordances)
+        missing = [k for k, f in found.items() if f is None]
         if missing:
+            first = [keys.index(k) for k in missing]
             with torch.no_grad():
-                computed = compute(points[missing]) if values is None else compute(points[missing], values[missing])
-            for i, part in zip(missing, _split(computed, len(missing))):
-                per_sample[i] = part
-                atomic_torch_save(part, self._path(keys[i]))
-                self._remember(keys[i], part)
+                computed = compute(points[first]) if values is None else compute(points[first], values[first])
+            for key, part in zip(missing, _split(computed, len(missing))):
+                found[key] = part
+                atomic_torch_save(part, self._path(key))
+                self._remember(key, part)
         self.hits += len(keys) - len(missing)
         self.misses += len(missing)
-        return _join(per_sample, points.device)
+        return _join([found[k] for k in keys], points.device)

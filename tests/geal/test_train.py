@@ -1,4 +1,9 @@
-"""geal.train: the two stages learn, write checkpoints/logs, cache the backbone, resume exactly."""
+"""geal.train: the two stages learn, write checkpoints/logs, cache the backbone, resume exactly.
+
+The data is one geal-synth mug (4 samples) for training and one for validation, 256 points each;
+the model is the tiny configuration of training_fixtures. Stage 1 runs once per module and the
+stage-2 tests start from its checkpoint.
+"""
 import dataclasses
 import os
 
@@ -9,6 +14,8 @@ from geal import cli
 from geal.checkpoint import load_checkpoint
 from geal.train import read_csv, train_stage
 from training_fixtures import single_thread, tiny_run_config, write_tiny_laso
+
+TRAIN_CLOUDS, VAL_CLOUDS = 1, 1
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -25,10 +32,6 @@ def quiet(message):  # the trainer's one-line log
     pass
 
 
-def weights(path):
-    return load_checkpoint(path)["model"]
-
-
 def assert_same_state(a: dict, b: dict):
     assert a.keys() == b.keys()
     different = [k for k in a if not torch.equal(a[k], b[k])]
@@ -37,33 +40,7 @@ def assert_same_state(a: dict, b: dict):
 
 @pytest.fixture(scope="module")
 def stage1_run(tiny_data, tmp_path_factory):
-    """Stage 1 for 2 epochs on the tiny set (shared by the tests below)."""
-    out = tmp_path_factory.mktemp("run")
-    result = train_stage(tiny_run_config(epochs=2), 1, str(out), data_root=str(tiny_data), progress=False, log=quiet)
-    return out, result
-
-
-def test_stage1_writes_checkpoints_logs_and_selects_on_validation(stage1_run):
-    out, result = stage1_run
-    folder = out / "stage1"
-    assert result.epochs_done == 2
-    for name in ("last.pt", "best.pt", "epochs.csv", "steps.csv", "config.yaml"):
-        assert (folder / name).is_file(), name
-    assert any(name.startswith("events.out.tfevents") for name in os.listdir(folder / "tensorboard"))
-    epochs = read_csv(folder / "epochs.csv")
-    assert [row["epoch"] for row in epochs] == [1, 2]
-    assert all(row["val_aiou"] is not None and 0 <= row["val_aiou"] <= 1 for row in epochs)
-    best_row = max(epochs, key=lambda row: row["val_aiou"])
-    best = load_checkpoint(folder / "best.pt")
-    assert best["epoch"] == best_row["epoch"] == result.best_epoch
-    assert best["best_metric"] == pytest.approx(best_row["val_aiou"])
-    last = load_checkpoint(folder / "last.pt")
-    assert (last["stage"], last["epoch"], last["step"]) == (1, 2, 0)
-    assert last["scheduler"]["last_epoch"] == 2
-    assert len(read_csv(folder / "steps.csv")) == epochs[-1]["global_step"]
-
-
-def test_backbone_features_come_from_the_cache_after_the_first_epoch(stage1_run, tiny_data, tmp_path, monkeypatch):
+    """Stage 1 for 2 epochs x 2 steps, counting the real backbone's calls."""
     from geal.models import GEAL
 
     calls = []
@@ -73,49 +50,93 @@ def test_backbone_features_come_from_the_cache_after_the_first_epoch(stage1_run,
         calls.append(points.shape[0])
         return real(self, points)
 
-    monkeypatch.setattr(GEAL, "backbone_features", counting)
-    out = tmp_path / "run"
-    config = tiny_run_config(epochs=2)
-    result = train_stage(config, 1, str(out), data_root=str(tiny_data), progress=False, log=quiet)
-    clouds = 3 + 1  # train + val objects of the tiny set, each computed exactly once
-    assert sum(calls) == clouds == result.cache_misses
+    out = tmp_path_factory.mktemp("run")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(GEAL, "backbone_features", counting)
+        result = train_stage(tiny_run_config(epochs=2), 1, str(out), data_root=str(tiny_data), progress=False,
+                             log=quiet)
+    return out, result, calls
+
+
+def test_stage1_writes_checkpoints_logs_and_selects_on_validation(stage1_run):
+    out, result, _ = stage1_run
+    folder = out / "stage1"
+    assert result.epochs_done == 2
+    for name in ("last.pt", "best.pt", "epochs.csv", "steps.csv", "config.yaml"):
+        assert (folder / name).is_file(), name
+    assert any(name.startswith("events.out.tfevents") for name in os.listdir(folder / "tensorboard"))
+    epochs = read_csv(folder / "epochs.csv")
+    assert [row["epoch"] for row in epochs] == [1, 2]
+    assert all(row["val_aiou"] is not None and 0 <= row["val_aiou"] <= 1 for row in epochs)
+    best_row = max(epochs, key=lambda row: row["val_aiou"])  # first of equal values wins, as in training
+    best = load_checkpoint(folder / "best.pt")
+    assert best["epoch"] == best_row["epoch"] == result.best_epoch
+    assert best["best_metric"] == pytest.approx(best_row["val_aiou"])
+    last = load_checkpoint(folder / "last.pt")
+    assert (last["stage"], last["epoch"], last["step"]) == (1, 2, 0)
+    assert last["scheduler"]["last_epoch"] == 2
+    assert last["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-3 * 0.5 ** 2)  # StepLR(1, 0.5)
+    steps = read_csv(folder / "steps.csv")
+    assert len(steps) == epochs[-1]["global_step"] == 4  # 4 samples, batch 2, 2 epochs
+
+
+def test_backbone_features_come_from_the_cache_after_the_first_epoch(stage1_run, tiny_data, tmp_path):
+    out, result, calls = stage1_run
+    # every cloud (train and validation) went through the backbone exactly once, in epoch 1
+    assert sum(calls) == TRAIN_CLOUDS + VAL_CLOUDS == result.cache_misses
     assert result.cache_hits > 0
-    # Another run over the same data and backbone reuses the cache and never calls the backbone.
-    calls.clear()
-    config.stage1 = dataclasses.replace(config.stage1, epochs=1)
-    train_stage(config, 1, str(tmp_path / "again"), data_root=str(tiny_data), progress=False, log=quiet,
-                cache_dir=str(out / "feature_cache"))
-    assert calls == []
+    # another run over the same data and backbone reuses the cache: the backbone is never called
+    from geal.models import GEAL
+
+    again = []
+    real = GEAL.backbone_features
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(GEAL, "backbone_features", lambda self, points: again.append(1) or real(self, points))
+        config = tiny_run_config(epochs=1, max_steps_per_epoch=1)
+        rerun = train_stage(config, 1, str(tmp_path / "again"), data_root=str(tiny_data), progress=False,
+                            log=quiet, cache_dir=str(out / "feature_cache"))
+    assert again == [] and rerun.cache_misses == 0 and rerun.cache_hits > 0
 
 
-def test_stage2_trains_the_3d_branch_from_stage1_and_reduces_the_loss(stage1_run, tiny_data):
-    out, stage1 = stage1_run
-    config = tiny_run_config(epochs=6, batch_size=8, lr_step_size=10)
+def test_a_few_training_steps_reduce_the_loss(tiny_data, tmp_path):
+    # the 3D branch alone (no 2D branch to start from), one step per epoch over the same 4 samples
+    # (the questions still change every epoch and GAFM's gating noise is on; dropout and weight
+    # decay are off so that 20 steps of a model this small show the trend clearly)
+    config = tiny_run_config(epochs=20, batch_size=4, lr=3e-4, lr_step_size=100, weight_decay=0.0,
+                             max_val_samples=1)
+    config.model = dict(config.model, use_2d=False, use_cam=False, dropout=0.0)
+    result = train_stage(config, 2, str(tmp_path / "run"), data_root=str(tiny_data), progress=False, log=quiet)
+    losses = [row["train_loss"] for row in result.history]
+    assert len(losses) == 20
+    # epoch 1's loss is the loss of the initial weights; the last epochs' must be clearly lower
+    assert sum(losses[-3:]) / 3 < 0.85 * losses[0], losses
+
+
+def test_stage2_trains_the_3d_branch_and_cam_upsampler_from_stage1(stage1_run, tiny_data):
+    out, stage1, _ = stage1_run
+    config = tiny_run_config(epochs=1, batch_size=2, max_steps_per_epoch=1)
     result = train_stage(config, 2, str(out), data_root=str(tiny_data), progress=False, log=quiet)
-    epochs = read_csv(out / "stage2" / "epochs.csv")
-    # one step per epoch: epoch 1's loss is the loss of the stage-1 weights
-    assert epochs[-1]["train_loss"] < 0.9 * epochs[0]["train_loss"]
-    assert all(row["train_consistency_loss"] > 0 for row in epochs)  # CAM consistency is in the loss
-    before, after = weights(stage1.best_path), weights(result.last_path)
+    assert result.history[0]["train_consistency_loss"] > 0  # CAM's MSE is part of the loss
+    assert result.history[0]["train_loss"] > result.history[0]["train_affordance_loss"]
+    before, after = load_checkpoint(stage1.best_path)["model"], load_checkpoint(result.last_path)["model"]
     changed = {k for k in before if not torch.equal(before[k], after[k])}
-    assert any("cam" in k for k in changed), "the CAM up-sampler is trained in stage 2"
-    assert changed, "stage 2 changed nothing"
-    frozen_2d = [k for k in before if k.startswith(("backbone", "image_backbone")) and k not in changed]
-    assert all(not k.startswith(("backbone", "image_backbone")) for k in changed), "the 2D backbone stays frozen"
-    del frozen_2d
+    assert any(k.startswith("pointnet.") for k in changed), "the 3D branch trains in stage 2"
+    assert any(k.startswith("cam.upsampler.") for k in changed), "the CAM up-sampler trains in stage 2"
+    frozen = [k for k in changed if k.startswith(("backbone.", "decoder2d.", "align2d.", "text_encoder."))]
+    assert not frozen, f"frozen 2D-branch / text weights changed: {frozen[:3]}"
 
 
 def test_resume_after_an_interruption_ends_with_the_same_weights(stage1_run, tiny_data, tmp_path):
-    out1, stage1 = stage1_run
-    config = tiny_run_config(epochs=2, batch_size=1, checkpoint_every_steps=1, max_steps_per_epoch=3)
+    _, stage1, _ = stage1_run
+    config = tiny_run_config(epochs=2, batch_size=1, checkpoint_every_steps=1, max_steps_per_epoch=2)
     straight = tmp_path / "straight"
     train_stage(config, 2, str(straight), data_root=str(tiny_data), init=stage1.best_path, progress=False, log=quiet)
 
     broken = tmp_path / "broken"
-    # killed after step 2 of epoch 1 (mid-epoch), then after the end of epoch 1, then run to the end
+    # stopped (as by a kill) after step 1 of epoch 1, then after the end of epoch 1, then run to the end
     first = train_stage(config, 2, str(broken), data_root=str(tiny_data), init=stage1.best_path, progress=False,
-                        log=quiet, stop_after_steps=2)
-    assert first.stopped_early and load_checkpoint(broken / "stage2" / "last.pt")["step"] == 2
+                        log=quiet, stop_after_steps=1)
+    assert first.stopped_early and load_checkpoint(broken / "stage2" / "last.pt")["step"] == 1
     second = train_stage(config, 2, str(broken), data_root=str(tiny_data), resume=True, progress=False, log=quiet,
                          stop_after_steps=1)
     assert second.stopped_early and load_checkpoint(broken / "stage2" / "last.pt")["epoch"] == 1
@@ -123,30 +144,36 @@ def test_resume_after_an_interruption_ends_with_the_same_weights(stage1_run, tin
 
     a, b = load_checkpoint(straight / "stage2" / "last.pt"), load_checkpoint(broken / "stage2" / "last.pt")
     assert_same_state(a["model"], b["model"])
-    for x, y in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
-        assert_same_state(x, y)
+    assert a["optimizer"]["state"].keys() == b["optimizer"]["state"].keys()
+    for key in a["optimizer"]["state"]:
+        assert_same_state(a["optimizer"]["state"][key], b["optimizer"]["state"][key])
     assert read_csv(straight / "stage2" / "steps.csv") == read_csv(broken / "stage2" / "steps.csv")
     assert [r["val_aiou"] for r in read_csv(straight / "stage2" / "epochs.csv")] == \
         [r["val_aiou"] for r in read_csv(broken / "stage2" / "epochs.csv")]
 
 
 def test_bad_starts_give_clear_errors(stage1_run, tiny_data, tmp_path):
-    out, stage1 = stage1_run
+    out, stage1, _ = stage1_run
+    data = str(tiny_data)
     with pytest.raises(FileNotFoundError, match="--resume: no checkpoint to resume"):
-        train_stage(tiny_run_config(), 1, str(tmp_path / "fresh"), data_root=str(tiny_data), resume=True, log=quiet)
+        train_stage(tiny_run_config(), 1, str(tmp_path / "fresh"), data_root=data, resume=True, log=quiet)
     with pytest.raises(FileNotFoundError, match="--init: stage 2 starts from a stage-1 checkpoint"):
-        train_stage(tiny_run_config(), 2, str(tmp_path / "fresh"), data_root=str(tiny_data), log=quiet)
+        train_stage(tiny_run_config(), 2, str(tmp_path / "fresh"), data_root=data, log=quiet)
     other = tiny_run_config()
     other.model = dict(other.model, ffn_dim=32)
     with pytest.raises(ValueError, match="another model configuration.*ffn_dim"):
-        train_stage(other, 2, str(tmp_path / "other"), data_root=str(tiny_data), init=stage1.best_path, log=quiet)
+        train_stage(other, 2, str(tmp_path / "other"), data_root=data, init=stage1.best_path, log=quiet)
     changed = tiny_run_config(lr=5e-4)
     with pytest.raises(ValueError, match="other stage1 settings.*stage1.lr"):
-        train_stage(changed, 1, str(out), data_root=str(tiny_data), resume=True, log=quiet)
+        train_stage(changed, 1, str(out), data_root=data, resume=True, log=quiet)
     with pytest.raises(ValueError, match="already holds a stage-1 run.*--resume"):
-        train_stage(tiny_run_config(), 1, str(out), data_root=str(tiny_data), log=quiet)
+        train_stage(tiny_run_config(), 1, str(out), data_root=data, log=quiet)
     with pytest.raises(FileNotFoundError, match="--data: no such dataset folder"):
         train_stage(tiny_run_config(), 1, str(tmp_path / "x"), data_root=str(tmp_path / "absent"), log=quiet)
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"\x00" * 10)
+    with pytest.raises(ValueError, match="--init: cannot read"):
+        train_stage(tiny_run_config(), 2, str(tmp_path / "y"), data_root=data, init=str(broken), log=quiet)
 
 
 def test_cli_train_help_and_errors(capsys, tmp_path):

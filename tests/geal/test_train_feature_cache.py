@@ -81,3 +81,12 @@ def test_dataset_identity_changes_with_the_files(tmp_path):
     assert first != dataset_identity(str(tmp_path), "train", "unseen")
     (tmp_path / "anno_train.pkl").write_bytes(b"xy")
     assert first != dataset_identity(str(tmp_path), "train", "seen")
+
+
+def test_a_cloud_repeated_in_a_batch_is_computed_once(tmp_path):
+    backbone = CountingBackbone()
+    cache = FeatureCache(str(tmp_path), "k", "d")
+    cloud = torch.rand(10, 3)
+    features = cache.get(torch.stack([cloud, cloud, cloud]), backbone)
+    assert backbone.clouds == 1 and cache.misses == 1 and cache.hits == 2
+    assert torch.equal(features[1]["pooled"][0], features[1]["pooled"][2])

@@ -14,13 +14,14 @@ TINY_MODEL = dict(
     num_points=POINTS, sa1_npoint=32, sa2_npoint=16, sa3_npoint=8,
     sa1_nsample=[8, 8, 8], sa2_nsample=[8, 8], sa3_nsample=[4, 4],
     ffn_dim=64, decoder_ffn_dim=64, mixer_channel_hidden=64, mixer_token_hidden=16,
-    text_finetune=False,
+    cam_dims=[32, 8], cam_up_channels=[16, 8, 8], text_finetune=False,
 )
 
 
-def write_tiny_laso(root, train_objects=(0, 1, 2), val_objects=(19,), test_objects=(38,), seed=0):
-    """geal-synth objects (by index: 0 mug, 1 bottle, 2 bowl, 19 a second mug ...) written as a LASO
-    folder with POINTS points per cloud. Returns the folder."""
+def write_tiny_laso(root, train_objects=(0,), val_objects=(19,), test_objects=(38,), seed=0):
+    """geal-synth objects (by index: 0 mug, 1 bottle, 2 bowl, 19 a second mug, 38 a third ...; a mug
+    has 4 affordances, so 4 samples) written as a LASO folder with POINTS points per cloud.
+    Returns the folder."""
     pairs = set()
     for split, indices in (("train", train_objects), ("val", val_objects), ("test", test_objects)):
         annotations, clouds = [], {}
@@ -36,12 +37,13 @@ def write_tiny_laso(root, train_objects=(0, 1, 2), val_objects=(19,), test_objec
     return root
 
 
-def tiny_run_config(epochs=2, batch_size=2, **stage_overrides):
+def tiny_run_config(epochs=2, batch_size=2, max_val_samples=2, **stage_overrides):
     """A RunConfig with the tiny model; both stages get ``epochs`` and ``stage_overrides``."""
-    stage = dict(epochs=epochs, batch_size=batch_size, lr=1e-3, lr_step_size=1, lr_gamma=0.5,
-                 text_encoder_lr=0.0, **stage_overrides)
+    stage = dict(epochs=epochs, batch_size=batch_size, lr=1e-3, lr_step_size=1, lr_gamma=0.5, text_encoder_lr=0.0)
+    stage.update(stage_overrides)
     return from_dict({"model": dict(TINY_MODEL), "stage1": dict(stage, consistency_weight=0.0),
-                      "stage2": dict(stage), "data": {"feature_cache": True}, "seed": 3})
+                      "stage2": dict(stage), "data": {"feature_cache": True, "max_val_samples": max_val_samples},
+                      "seed": 3})
 
 
 def single_thread():
