@@ -9,7 +9,6 @@ there is one, else from :data:`TEMPLATES` below.
 import csv
 from pathlib import Path
 
-import numpy as np
 
 from geal.data.constants import CLASS_PHRASES, NUM_QUESTIONS, canonical_affordance, canonical_class
 from geal.data.fileio import atomic_write

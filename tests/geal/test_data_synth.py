@@ -85,7 +85,6 @@ def test_objects_are_y_up(one_of_each):
     for obj in one_of_each:
         if obj["object_class"] in ("knife", "scissors", "keyboard"):
             continue  # lie flat
-        extent = np.ptp(obj["points"], axis=0)
         assert obj["points"][:, 1].min() > -0.02, obj["object_class"]  # standing on y = 0
     for name in ("bottle", "chair", "door", "vase"):
         obj = next(o for o in one_of_each if o["object_class"] == name)

@@ -1,7 +1,8 @@
 """Procedural objects of geal-synth: one builder per class, randomised proportions, named parts.
 
 Each builder takes a numpy Generator and returns a :class:`PartBuilder`; sizes are in metres, y up,
-objects standing on y = 0. The part names are the vocabulary that :mod:`geal.data.synth.labels`
+objects standing on y = 0, their front (a screen, a door, the side a chair is sat on from, where a
+laptop's user sits) facing +z. The part names are the vocabulary that :mod:`geal.data.synth.labels`
 maps affordances onto.
 """
 import numpy as np
