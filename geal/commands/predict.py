@@ -28,6 +28,9 @@ def add_parser(subparsers):
                         help="3d: the 3D branch (inference, default); 2d: the 2D branch mapped back to the points")
     parser.add_argument("--samples", type=int, default=2048, metavar="N",
                         help="surface points sampled from a mesh (default 2048)")
+    parser.add_argument("--up", choices=("y", "z"), default="y",
+                        help="the file's up axis: y (PIAD / LASO, default) or z (many CAD and GLB exports); "
+                             "z-up objects are turned y-up, the orientation the model was trained on")
     parser.add_argument("--seed", type=int, default=0, help="seed of mesh sampling and down-sampling (default 0)")
     parser.add_argument("--no-png", action="store_true", help="skip rendering the 12-view PNG")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
@@ -47,6 +50,10 @@ def run(args) -> int:
     if args.samples < 64:
         raise ValueError(f"--samples: expected at least 64 surface points, got {args.samples}")
     obj = load_object(args.points, num_samples=args.samples, seed=args.seed)
+    if args.up == "z":
+        # (x, y, z) -> (x, z, -y): a -90 degree turn about x puts the file's z axis up (y).
+        obj.points = np.stack([obj.points[:, 0], obj.points[:, 2], -obj.points[:, 1]], axis=1)
+        obj.notices.append("turned the object from z-up to y-up (--up z); the .ply keeps the y-up coordinates")
     loaded = load_model(args.checkpoint)
     notices = list(obj.notices) + check_mode(loaded, args.mode)
     object_class = args.object_class or obj.object_class

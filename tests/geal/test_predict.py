@@ -192,13 +192,16 @@ def test_predict_cli_on_generated_mesh_writes_npy_ply_png(tmp_path, checkpoint, 
     _mug_like_mesh().export(path)
     out = tmp_path / "out"
     code = main(["predict", "--checkpoint", str(checkpoint), "--points", str(path),
-                 "--question", "Where would you grasp this mug?", "--out", str(out)])
+                 "--question", "Where would you grasp this mug?", "--out", str(out), "--up", "z"])
     assert code == 0, capsys.readouterr().err
     scores = np.load(out / "mug_scores.npy")
     assert scores.shape == (2048,) and np.isfinite(scores).all()
     assert scores.min() >= 0.0 and scores.max() <= 1.0
     cloud = trimesh.load(out / "mug_scores.ply")
     assert len(cloud.vertices) == 2048
+    # --up z: the cylinder's axis (height 1.0 along z in the file) is now y; its diameter 0.8 is along z.
+    extent = np.ptp(np.asarray(cloud.vertices), axis=0)
+    assert extent[1] == pytest.approx(1.0, abs=0.02) and extent[2] == pytest.approx(0.8, abs=0.03)
     png = out / "mug_views.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
