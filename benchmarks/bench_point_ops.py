@@ -112,22 +112,42 @@ def bench_ops(repeats: int) -> list[dict]:
     return rows
 
 
+def quickstart_model_section() -> dict:
+    """The model section of geal/configs/quickstart.yaml (the configuration `geal quickstart` trains)."""
+    import yaml
+
+    path = os.path.join(os.path.dirname(HERE), "geal", "configs", "quickstart.yaml")
+    with open(path) as f:
+        return dict((yaml.safe_load(f) or {}).get("model") or {})
+
+
 def bench_model(repeats: int) -> list[dict]:
+    """Training-step timings at B=8, N=2048 (forward + backward, loss included)."""
     from geal.models import GEAL, GEALConfig, losses
 
     rows = []
     questions = ["Where would you grasp this object?"] * 8
     classes = ["mug"] * 8
-    small = dict(sa1_npoint=128, sa2_npoint=32, sa3_npoint=16, sa1_nsample=(8, 16, 32), sa2_nsample=(16, 32),
-                 sa3_nsample=(8, 16), ffn_dim=512, decoder_ffn_dim=512, mixer_channel_hidden=256,
-                 text_finetune=False)
-    for name, cfg in (("spec (SPEC §4 defaults, frozen text)", GEALConfig(text_finetune=False)),
-                      ("quickstart-size", GEALConfig(**small)),
-                      ("quickstart-size, grid2d=7", GEALConfig(grid2d=7, **small))):
+    quick = quickstart_model_section()
+    lean = dict(quick, feature_dim=256, fp3_mlp=(256, 256), fp2_mlp=(256, 256), fp1_mlp=(256, 256),
+                cam_dims=(128, 16), cam_up_channels=(64, 32, 16), grid2d=7, dropout=0.0)
+    plans = (
+        ("spec (SPEC §4 defaults, frozen text)", GEALConfig(text_finetune=False), ("3d", "2d")),
+        ("quickstart.yaml", GEALConfig(**quick), ("3d", "cam", "2d")),
+        ("quickstart.yaml + lean (256-d, grid2d 7, C_cam 16)", GEALConfig(**lean), ("3d", "cam", "2d")),
+    )
+    for name, cfg, parts in plans:
         torch.manual_seed(0)
         model = GEAL(cfg)
         pts = torch.rand(8, 2048, 3) * 2 - 1
         target = (pts[..., 1] > 0).float()
+        feats = model.backbone_features(pts)
+
+        def record(what, fn):
+            r = {"what": what, "config": name, "B": 8, "N": 2048, **timed(fn, repeats)}
+            rows.append(r)
+            print(f"{what:<56} {name:<50} {r['median_s']:.2f} s", flush=True)
+
         model.set_stage(2)
         model.train()
 
@@ -140,19 +160,10 @@ def bench_model(repeats: int) -> list[dict]:
             out = model(pts, questions, classes, branches=("3d", "cam"), backbone_features=feats)
             (losses.affordance_loss(out["score3d"], target) + 0.1 * out["cam_loss"]).backward()
 
-        feats = model.backbone_features(pts)
-        if not name.endswith("grid2d=7"):
-            r = {"what": "3D branch forward+backward", "config": name, "B": 8, "N": 2048, **timed(step3d, repeats)}
-            rows.append(r)
-            print(f"{r['what']:<44} {name:<38} {r['median_s']:.2f} s", flush=True)
-            r = {"what": "3D branch + CAM forward+backward (cached 2D features)", "config": name, "B": 8, "N": 2048,
-                 **timed(step3d_cam, repeats)}
-            rows.append(r)
-            print(f"{r['what']:<44} {name:<38} {r['median_s']:.2f} s", flush=True)
-        r = {"what": "2D backbone features (render + MobileNetV2, 96 views)", "config": name, "B": 8, "N": 2048,
-             **timed(lambda: model.backbone_features(pts), repeats)}
-        rows.append(r)
-        print(f"{r['what']:<44} {name:<38} {r['median_s']:.2f} s", flush=True)
+        record("3D branch forward+backward", step3d)
+        if "cam" in parts:
+            record("3D branch + CAM forward+backward (cached 2D features)", step3d_cam)
+        record("2D backbone features (render + MobileNetV2, 96 views)", lambda: model.backbone_features(pts))
         model.set_stage(1)
         model.train()
         target2d = torch.rand(8, 12, 112, 112)
@@ -162,10 +173,7 @@ def bench_model(repeats: int) -> list[dict]:
             out = model(pts, questions, classes, branches=("2d",), backbone_features=feats)
             losses.affordance_loss(out["score2d"], target2d).backward()
 
-        r = {"what": "2D branch forward+backward (cached features)", "config": name, "B": 8, "N": 2048,
-             **timed(step2d, repeats)}
-        rows.append(r)
-        print(f"{r['what']:<44} {name:<38} {r['median_s']:.2f} s", flush=True)
+        record("2D branch forward+backward (cached features)", step2d)
     return rows
 
 
@@ -238,7 +246,7 @@ def main(argv=None) -> int:
     if args.part in ("ops", "all"):
         result["ops"] = bench_ops(args.repeats)
     if args.part in ("model", "all"):
-        result["model"] = bench_model(max(1, args.repeats - 1))
+        result["model"] = bench_model(max(1, args.repeats - 2))
     base = os.path.join(args.out, "point_ops")
     write_atomic(base + ".json", json.dumps(result, indent=2))
     write_atomic(base + ".md", to_markdown(result))
