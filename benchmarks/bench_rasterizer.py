@@ -22,7 +22,10 @@ Method:
   (object, view) image and is scaled by the number of images, which is exact for a dense
   evaluation (every image costs pixels × Gaussians regardless of content). Skips are recorded with
   the reason.
-- Thread counts are set with ``torch.set_num_threads`` in the worker.
+- Thread counts are set with ``torch.set_num_threads`` in the worker. Each run also records the
+  process CPU time (``time.process_time``, all threads): on a machine shared with other jobs the
+  wall time includes waiting for a core, and the 1-thread CPU time is the better estimate of an
+  unshared run.
 """
 from __future__ import annotations
 
@@ -84,13 +87,17 @@ def _render_channels(mode: str, d: int) -> int:
 def _timed(step, warmup: int, repeats: int, min_time: float, max_repeats: int = 200) -> dict:
     for _ in range(warmup):
         step()
-    times = []
+    times, cpu = [], []
     start = time.perf_counter()
     while len(times) < repeats or (time.perf_counter() - start < min_time and len(times) < max_repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         step()
         times.append(time.perf_counter() - t0)
-    return {"median_s": statistics.median(times), "min_s": min(times), "n_runs": len(times), "times_s": times}
+        cpu.append(time.process_time() - c0)
+    # CPU time (all threads of this process) next to wall time: on a machine shared with other jobs
+    # the 1-thread CPU time is close to what the run would take alone.
+    return {"median_s": statistics.median(times), "min_s": min(times), "n_runs": len(times), "times_s": times,
+            "median_cpu_s": statistics.median(cpu)}
 
 
 def _worker(cfg: dict, scene_path: str) -> dict:
@@ -250,7 +257,8 @@ def configurations(quick: bool) -> list:
     for n in (2048, 20000):
         scene = dict(objects=1, object=6, gaussians=n, width=112, height=112, channels=3, views=[FRONT_VIEW])
         add("b", f"RGB 112^2 1 view, {n} G", scene, threads=(1, 2))
-        add("tile", f"RGB 112^2 1 view {n} G, tile size", scene, passes=("fwdbwd",), tiles=(8, 16, 32), oracle=False)
+        if n == 20000:
+            add("tile", f"RGB 112^2 1 view {n} G, tile size", scene, passes=("fwdbwd",), tiles=(8, 16, 32), oracle=False)
     for n in ((1000, 10000, 100000) if quick else (1000, 10000, 100000, 1000000)):
         add("gaussians", f"{n} G, RGB 256^2", dict(objects=1, object=6, gaussians=n, width=256, height=256,
                                                   channels=3, views=[FRONT_VIEW]))
@@ -261,9 +269,9 @@ def configurations(quick: bool) -> list:
     for res in ((64, 256) if quick else (64, 128, 256, 512, 1024)):
         add("resolution", f"{res}^2, 20000 G RGB", dict(objects=1, object=6, gaussians=20000, width=res, height=res,
                                                        channels=3, views=[FRONT_VIEW]))
-    for d in ((1, 64, 512) if quick else (1, 3, 4, 16, 64, 129, 256, 512)):
+    for d in ((1, 64, 512) if quick else (1, 3, 16, 64, 129, 512)):
         add("channels", f"{d} ch, 2048 G 112^2", dict(objects=1, object=6, gaussians=2048, width=112, height=112,
-                                                     channels=d, views=[FRONT_VIEW]))
+                                                     channels=d, views=[FRONT_VIEW]), oracle=d in (1, 64, 512))
     for label, scene, mode in ((f"GEAL {n_obj} obj", geal, "RGB+ED"),
                                ("RGB 2048 G", dict(objects=1, object=6, gaussians=2048, width=112, height=112,
                                                    channels=3, views=[FRONT_VIEW]), "RGB"),

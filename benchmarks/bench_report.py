@@ -44,7 +44,8 @@ def _fmt_t(s):
 def _kernel_cell(r):
     if not _ok(r):
         return "error"
-    return f"{_fmt_t(_time(r))} ({_fmt_t(r['result']['min_s'])})"
+    cpu = r["result"].get("median_cpu_s")
+    return f"{_fmt_t(_time(r))} ({_fmt_t(r['result']['min_s'])}; CPU {_fmt_t(cpu)})"
 
 
 def _oracle_cell(o):
@@ -59,7 +60,7 @@ def _oracle_cell(o):
 
 
 def _table(runs, group):
-    rows = ["| configuration | pass | threads | tile | geal_splat median (min) | peak − base RSS | oracle | speedup | oracle peak − base |",
+    rows = ["| configuration | pass | threads | tile | geal_splat wall median (min; CPU time) | peak − base RSS | oracle | speedup | oracle peak − base |",
             "|---|---|---|---|---|---|---|---|---|"]
     notes = []
     for r in runs:
@@ -93,8 +94,10 @@ def _floors(runs):
     b1 = _find(runs, group="b", impl="kernel", threads=1, label="RGB 112^2 1 view, 2048 G", **{"pass": "fwdbwd"})
     if b1 is not None:
         tb = _time(b1)
-        lines.append(f"| (b) 2048 G RGB 112² fwd+bwd ≤ 3 ms, 1 thread | {_fmt_t(tb)} | "
-                     f"{'PASS' if tb is not None and tb <= FLOOR_B_S else 'FAIL'} |")
+        cb = b1["result"].get("median_cpu_s") if _ok(b1) else None
+        lines.append(f"| (b) 2048 G RGB 112² fwd+bwd ≤ 3 ms, 1 thread | wall {_fmt_t(tb)}, CPU time {_fmt_t(cb)} | "
+                     f"{'PASS' if tb is not None and tb <= FLOOR_B_S else 'FAIL'} (by wall time; "
+                     f"{'PASS' if cb is not None and cb <= FLOOR_B_S else 'FAIL'} by CPU time) |")
     big = _find(runs, group="big", impl="kernel", **{"pass": "fwd"})
     if big is not None:
         dense_gb = 1e6 * 1024 * 1024 * 4 / 1e9
@@ -124,8 +127,9 @@ def _thread_scaling(runs):
 def _breakdown(runs, doc):
     parts = ("projection", "intersection (binning + sort)", "blend forward", "blend backward", "projection backward")
     lines = ["| configuration | threads | " + " | ".join(parts) + " | sum |", "|---|---|" + "---|" * (len(parts) + 1)]
-    limit = ["| configuration | threads | pairs evaluated (upper bound) | pairs/s | est. GFLOP/s | "
-             "vs sgemm peak | vs nominal peak |", "|---|---|---|---|---|---|---|"]
+    limit = ["| configuration | threads | pairs evaluated (upper bound) | pairs/s (wall) | pairs per CPU-second | "
+             "est. GFLOP/s (wall) | vs sgemm peak | vs nominal peak | est. GFLOP per CPU-second vs 1-core nominal |",
+             "|---|---|---|---|---|---|---|---|---|"]
     info = doc.get("machine", {})
     mhz = info.get("cpu_mhz") or 0.0
     lanes = 16 if info.get("avx512") else 8
@@ -143,9 +147,13 @@ def _breakdown(runs, doc):
         gflops = flops / blend / 1e9
         sgemm = doc.get("sgemm_gflops", {}).get(str(r["threads"]))
         nominal = r["threads"] * mhz * 1e6 * lanes * 2 * 2 / 1e9  # 2 FMA units x (mul + add)
-        limit.append(f"| {r['label']} | {r['threads']} | {pairs:.3g} | {pairs / blend:.3g} | {gflops:.1f} | "
-                     f"{f'{100 * gflops / sgemm:.0f}% of {sgemm:.0f}' if sgemm else '–'} | "
-                     f"{f'{100 * gflops / nominal:.0f}% of {nominal:.0f}' if nominal else '–'} |")
+        blend_cpu = res["parts"]["blend forward"].get("median_cpu_s") or blend
+        gflops_cpu = flops / blend_cpu / 1e9
+        core = nominal / r["threads"] if nominal else 0
+        limit.append(f"| {r['label']} | {r['threads']} | {pairs:.3g} | {pairs / blend:.3g} | {pairs / blend_cpu:.3g} | "
+                     f"{gflops:.1f} | {f'{100 * gflops / sgemm:.0f}% of {sgemm:.0f}' if sgemm else '–'} | "
+                     f"{f'{100 * gflops / nominal:.0f}% of {nominal:.0f}' if nominal else '–'} | "
+                     f"{f'{gflops_cpu:.1f} = {100 * gflops_cpu / core:.0f}% of {core:.0f}' if core else '–'} |")
     return "\n".join(lines), "\n".join(limit)
 
 
@@ -293,8 +301,8 @@ def write_report(doc: dict, out: str) -> str:
         "",
         "Pairs = intersections × tile pixels (every pixel of a tile against its whole list: an upper bound on "
         "the work, since pixels stop early at T < 1e-4 and border tiles are partial). FLOPs per pair ≈ "
-        f"{BLEND_FLOPS_PER_PAIR_BASE} + 2·channels (offset, σ, exp, α, T, one FMA per channel for the colour and "
-        "one for the later backward-free accumulation is not counted). 'sgemm peak' is the FP32 GFLOP/s torch's "
+        f"{BLEND_FLOPS_PER_PAIR_BASE} + 2·channels (offset 2, σ ~6, exp ~10, α and the 1/255 test ~3, T update 2, "
+        "then one multiply-add per channel). 'sgemm peak' is the FP32 GFLOP/s torch's "
         "MKL reaches on a 2048² matrix product at the same thread count (measured in this run: "
         f"{doc.get('sgemm_gflops')}); 'nominal' is cores × clock × SIMD lanes × 2 FMA units × 2.",
         "",
