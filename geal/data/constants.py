@@ -19,6 +19,11 @@ LASO_AFFORDANCES = (
     "display", "push", "pull", "listen", "wear", "press", "cut", "stab",
 )
 
+# How LASO's files spell affordances that differ from the canonical name (its anno pickles and
+# Affordance-Question.csv write "wrap_grasp"); writers use these so the release's own loader reads
+# geal's files too.
+LASO_AFFORDANCE_SPELLING = {"wrapgrasp": "wrap_grasp"}
+
 # The 23 object classes of PIAD and LASO (canonical spelling).
 OBJECT_CLASSES = (
     "bag", "bed", "bottle", "bowl", "chair", "clock", "dishwasher", "display", "door", "earphone",
@@ -103,6 +108,12 @@ def canonical_affordance(name: str) -> str:
     if key not in _AFFORDANCE_LOOKUP:
         raise ValueError(f"unknown affordance {name!r}; expected one of {', '.join(LASO_AFFORDANCES)}")
     return _AFFORDANCE_LOOKUP[key]
+
+
+def laso_affordance_spelling(name: str) -> str:
+    """The spelling LASO's files use for an affordance ("wrapgrasp" -> "wrap_grasp")."""
+    canonical = canonical_affordance(name)
+    return LASO_AFFORDANCE_SPELLING.get(canonical, canonical)
 
 
 def check_split(split: str) -> str:

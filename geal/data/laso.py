@@ -7,14 +7,15 @@ A LASO folder holds, per split in train/val/test:
     objects_{split}.pkl  dict shape_id -> float32 [N, 3]       the clouds (N = 2048 in the release)
 
 plus one ``Affordance-Question.csv`` (see :mod:`geal.data.questions`). Corrupted copies written by
-``geal corrupt`` use the same files for one split, with any N per object.
+``geal corrupt`` use the same files for one split, with any N per object. The writers spell names
+as the release does (classes lowercase, "wrap_grasp"), so LASO's own loader reads geal's files.
 """
 import pickle
 from pathlib import Path
 
 import numpy as np
 
-from geal.data.constants import canonical_affordance, canonical_class, check_split
+from geal.data.constants import canonical_affordance, canonical_class, check_split, laso_affordance_spelling
 from geal.data.fileio import atomic_write, check_cloud, check_scores
 
 
@@ -118,7 +119,7 @@ def write_laso_split(root, split: str, annotations, objects) -> Path:
         mask = check_scores(np.asarray(entry["mask"]).reshape(-1), len(stored_objects[shape_id]),
                             f"annotations[{index}] ({shape_id})")
         stored.append({"shape_id": shape_id, "class": object_class,
-                       "affordance": canonical_affordance(entry["affordance"]), "mask": mask})
+                       "affordance": laso_affordance_spelling(entry["affordance"]), "mask": mask})
     with atomic_write(objects_path(root, split), "wb") as handle:
         pickle.dump(stored_objects, handle, protocol=pickle.HIGHEST_PROTOCOL)
     with atomic_write(anno_file, "wb") as handle:

@@ -11,6 +11,7 @@ Folder layout (mirrors the release's ``Data/`` folder; the reader only relies on
 
     ROOT/
       Seen/
+        Point_Train.txt  Point_Val.txt  Point_Test.txt     list files, one point file per line
         Point/Train/<Class>/Point_Train_<Class>_<k>.txt
         Point/Val/<Class>/Point_Val_<Class>_<k>.txt        (geal addition, see below)
         Point/Test/<Class>/Point_Test_<Class>_<k>.txt
@@ -219,8 +220,39 @@ def _setting_folder(root: Path, setting: str) -> Path:
     return root  # a flat folder (e.g. one corrupted split) serves both settings
 
 
-def _glob_split(folder: Path, split: str) -> list:
-    return sorted(folder.rglob(f"Point_{SPLIT_WORDS[split]}_*.txt"), key=lambda p: (p.name, str(p)))
+def index_file(folder: Path, split: str) -> Path:
+    """The release's list file of a split: ``<Setting>/Point_Train.txt``, one point file per line."""
+    return Path(folder) / f"Point_{SPLIT_WORDS[split]}.txt"
+
+
+def _split_files(folder: Path, split: str) -> list:
+    """A split's point files: from its list file when there is one, else every matching file name."""
+    found = sorted(folder.rglob(f"Point_{SPLIT_WORDS[split]}_*.txt"), key=lambda p: (p.name, str(p)))
+    index = index_file(folder, split)
+    if not index.is_file():
+        return found
+    # The release's list files hold paths relative to wherever its authors ran (Data/Seen/Point/...):
+    # match them by file name, which is unique (split, class and number are in it).
+    list_names = {index_file(folder, other).name for other in SPLIT_WORDS}
+    by_name = {path.name: path for path in folder.rglob("*.txt") if path.name not in list_names}
+    files = []
+    for number, line in enumerate(index.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        name = Path(line.strip().replace("\\", "/")).name
+        if name not in by_name:
+            raise FileNotFoundError(f"{index}:{number}: point file {name} not found below {folder}")
+        files.append(by_name[name])
+    return files
+
+
+def write_index_file(folder, split: str, paths) -> Path:
+    """Write a split's list file (paths relative to ``folder``), as the release ships them."""
+    folder = Path(folder)
+    lines = [Path(path).relative_to(folder).as_posix() for path in paths]
+    with atomic_write(index_file(folder, split), "w", encoding="utf-8") as handle:
+        handle.write("".join(f"{line}\n" for line in lines))
+    return index_file(folder, split)
 
 
 def is_piad_folder(root) -> bool:
@@ -230,7 +262,8 @@ def is_piad_folder(root) -> bool:
 
 
 def list_piad_files(root, split: str, setting: str = "seen") -> list:
-    """The point files of one split and setting, sorted by name.
+    """The point files of one split and setting: those its list file names (``Point_Train.txt``),
+    or where there is none every ``Point_<Split>_*.txt`` below the setting's folder, sorted by name.
 
     When the folder has no ``Point_Val_*`` files, val is every tenth training file and train the
     rest (see the module docstring).
@@ -243,9 +276,9 @@ def list_piad_files(root, split: str, setting: str = "seen") -> list:
     if not root.is_dir():
         raise FileNotFoundError(f"PIAD folder not found: {root}")
     folder = _setting_folder(root, setting)
-    files = _glob_split(folder, split)
-    if split in ("train", "val") and not _glob_split(folder, "val"):
-        training = _glob_split(folder, "train")
+    files = _split_files(folder, split)
+    if split in ("train", "val") and not _split_files(folder, "val"):
+        training = _split_files(folder, "train")
         if split == "val":
             files = training[::VAL_EVERY]
         else:

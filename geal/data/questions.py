@@ -10,7 +10,8 @@ import csv
 from pathlib import Path
 
 
-from geal.data.constants import CLASS_PHRASES, NUM_QUESTIONS, canonical_affordance, canonical_class
+from geal.data.constants import (CLASS_PHRASES, NUM_QUESTIONS, canonical_affordance, canonical_class,
+                                 laso_affordance_spelling)
 from geal.data.fileio import atomic_write
 
 QUESTION_CSV = "Affordance-Question.csv"
@@ -240,7 +241,7 @@ def read_question_csv(path) -> dict:
 
 
 def write_question_csv(path, table: dict) -> Path:
-    """Write a question table as ``Affordance-Question.csv`` (atomically).
+    """Write a question table as ``Affordance-Question.csv`` (atomically), names spelled as LASO does.
 
     Args:
         path: destination CSV file.
@@ -255,7 +256,7 @@ def write_question_csv(path, table: dict) -> Path:
             if len(questions) != NUM_QUESTIONS:
                 raise ValueError(f"pair {(object_class, affordance)}: expected {NUM_QUESTIONS} questions, "
                                  f"got {len(questions)}")
-            writer.writerow([canonical_class(object_class), canonical_affordance(affordance), *questions])
+            writer.writerow([canonical_class(object_class), laso_affordance_spelling(affordance), *questions])
     return path
 
 

@@ -7,7 +7,7 @@ import pytest
 from geal.data import (LASO_AFFORDANCES, PIAD_AFFORDANCES, canonical_affordance, canonical_class,
                        read_laso_split, read_piad_file, read_question_csv, template_questions,
                        write_laso_split, write_piad_file, write_question_csv)
-from geal.data.piad import list_piad_files, piad_file_path, write_piad_split
+from geal.data.piad import list_piad_files, piad_file_path, write_index_file, write_piad_split
 
 
 def _cloud(rng, count=64):
@@ -126,6 +126,23 @@ def test_piad_layout_and_val_carved_from_train(tmp_path):
         list_piad_files(tmp_path, "dev")
 
 
+def test_piad_list_files_define_the_split(tmp_path):
+    rng = np.random.default_rng(4)
+    records = [{"shape_id": str(k), "object_class": "Mug", "points": _cloud(rng, 8),
+                "scores": np.full((8, 17), 0.3, np.float32)} for k in range(4)]
+    paths = write_piad_split(tmp_path, "test", records)
+    seen = tmp_path / "Seen"
+    # the release's list files carry paths from its authors' machines: matched by file name
+    (seen / "Point_Test.txt").write_text(f"Data/Seen/Point/Test/Mug/{paths[2].name}\n\n{paths[0].name}\n")
+    assert list_piad_files(tmp_path, "test") == [paths[2], paths[0]]
+    write_index_file(seen, "test", paths[1:])
+    assert (seen / "Point_Test.txt").read_text().splitlines()[0] == "Point/Test/Mug/Point_Test_Mug_2.txt"
+    assert list_piad_files(tmp_path, "test") == paths[1:]
+    (seen / "Point_Test.txt").write_text("Point/Test/Mug/Point_Test_Mug_1.txt\nPoint_Test_Mug_9.txt\n")
+    with pytest.raises(FileNotFoundError, match=r"Point_Test\.txt:2: point file Point_Test_Mug_9\.txt not found"):
+        list_piad_files(tmp_path, "test")
+
+
 def _laso_objects(rng, counts=(2048, 300)):
     objects = {f"shape{k}": _cloud(rng, n) for k, n in enumerate(counts)}
     annotations = [{"shape_id": "shape0", "object_class": "mug", "affordance": "grasp",
@@ -144,6 +161,8 @@ def test_laso_round_trip(tmp_path):
     with open(tmp_path / "anno_val.pkl", "rb") as handle:  # the real format's keys
         raw = pickle.load(handle)
     assert set(raw[0]) == {"shape_id", "class", "affordance", "mask"} and raw[0]["mask"].dtype == np.float32
+    # spelled as the release spells them, so LASO's own loader reads these files
+    assert [(e["class"], e["affordance"]) for e in raw] == [("mug", "grasp"), ("mug", "wrap_grasp"), ("trashcan", "pull")]
     read_annotations, read_objects = read_laso_split(tmp_path, "val")
     assert [(a["shape_id"], a["object_class"], a["affordance"]) for a in read_annotations] == [
         ("shape0", "mug", "grasp"), ("shape0", "mug", "wrapgrasp"), ("shape1", "trashcan", "pull")]
@@ -202,6 +221,7 @@ def test_question_csv_round_trip_and_errors(tmp_path):
     header = path.read_text().splitlines()[0].split(",")
     assert header == ["Object", "Affordance"] + [f"Question{k}" for k in range(15)]
     assert read_question_csv(path) == table
+    assert "trashcan,wrap_grasp," in path.read_text()
     assert "trash can" in table[("trashcan", "wrapgrasp")][0]
     lines = path.read_text().splitlines()
     (tmp_path / "cols.csv").write_text("\n".join([lines[0], lines[1], "mug,grasp,only one"]) + "\n")

@@ -22,7 +22,7 @@ from geal.data.constants import (LASO_UNSEEN_PAIRS, PIAD_AFFORDANCES, PIAD_UNSEE
                                  POINTS_PER_OBJECT, SPLITS)
 from geal.data.fileio import atomic_write
 from geal.data.laso import write_laso_split
-from geal.data.piad import piad_file_path, write_piad_file
+from geal.data.piad import SETTING_FOLDERS, piad_file_path, write_index_file, write_piad_file
 from geal.data.questions import QUESTION_CSV, template_questions, write_question_csv
 from geal.data.splits import piad_keeps
 from geal.data.synth.labels import AFFORDANCE_PARTS, SIGMA_FRACTION, SIGMA_OVERRIDES, soft_scores
@@ -119,7 +119,8 @@ def _build(job):
     obj = make_object(index, seed)
     if fmt == "piad":
         _write_piad_object(Path(out_dir), index, obj)
-        return {key: obj[key] for key in ("shape_id", "object_class", "split")} | {"masks": dict.fromkeys(obj["masks"])}
+        return {key: obj[key] for key in ("shape_id", "object_class", "split")} | {
+            "index": index, "masks": dict.fromkeys(obj["masks"])}
     return {key: obj[key] for key in ("shape_id", "object_class", "split", "points", "masks")}
 
 
@@ -187,6 +188,13 @@ def generate(out_dir, num_objects: int, seed: int = 0, fmt: str = "laso", progre
 
     counts = {split: {"objects": len(objs), "samples": sum(len(o["masks"]) for o in objs)}
               for split, objs in objects.items()}
+    if fmt == "piad":
+        for setting in ("seen", "unseen"):
+            for split in SPLITS:
+                paths = [piad_file_path(out_dir, split, o["object_class"], piad_number(o["index"]), setting)
+                         for o in objects[split] if setting == "seen"
+                         or piad_keeps(o["object_class"], split, "unseen")]
+                write_index_file(out_dir / SETTING_FOLDERS[setting], split, paths)
     if fmt == "laso":
         for split in tqdm(SPLITS, desc="writing LASO pickles", disable=not progress):
             annotations = [{"shape_id": o["shape_id"], "object_class": o["object_class"],
