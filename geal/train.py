@@ -637,6 +637,7 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
                     stopped = True
                     break
             bar.close()
+            _broadcast_buffers(model, info)
             if stopped:
                 break
             scheduler.step()
@@ -685,6 +686,18 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
     finally:
         if info.owns_group and dist.is_initialized():
             dist.destroy_process_group()
+
+
+def _broadcast_buffers(model: torch.nn.Module, info: DistInfo) -> None:
+    """Give every rank rank 0's buffers (BatchNorm running statistics).
+
+    DDP broadcasts buffers at the start of each forward, so the statistics each rank updates in its
+    last forward of an epoch would otherwise stay rank-specific; after this the ranks hold
+    identical state, the state rank 0 checkpoints."""
+    if not info.distributed:
+        return
+    for buffer in unwrap(model).buffers():
+        dist.broadcast(buffer.data, src=0)
 
 
 def _reduce_mean(info: DistInfo, values: list[float]) -> list[float]:

@@ -36,7 +36,8 @@ def test_two_ranks_end_with_identical_weights(tmp_path):
     rank0 = torch.load(results / "rank0.pt")
     rank1 = torch.load(results / "rank1.pt")
     assert rank0.keys() == rank1.keys()
-    assert all(torch.equal(rank0[k], rank1[k]) for k in rank0), "the ranks' weights diverged"
+    diverged = [k for k in rank0 if not torch.equal(rank0[k], rank1[k])]
+    assert not diverged, f"the ranks' weights diverged: {diverged[:5]}"
     from geal.checkpoint import load_checkpoint
     from geal.models import GEAL
     from geal.train import derived_seed, seed_everything
