@@ -57,8 +57,9 @@ class AffordanceDataset(torch.utils.data.Dataset):
         shape_id, object_class, affordance, mask = self.entries[index]
         rng = np.random.default_rng([self.seed, self.epoch, index]) if self.training else None
         return {
-            "points": torch.from_numpy(self.clouds[shape_id]),
-            "mask": torch.from_numpy(mask),
+            # copies: a caller editing a sample in place must not change the dataset
+            "points": torch.from_numpy(self.clouds[shape_id].copy()),
+            "mask": torch.from_numpy(mask.copy()),
             "question": self.questions.pick(object_class, affordance, self.training, rng),
             "object_class": object_class,
             "affordance": affordance,

@@ -44,6 +44,10 @@ def test_sample_contract(laso_root, piad_root):
         assert all(isinstance(sample[k], str) and sample[k] for k in ("question", "object_class",
                                                                       "affordance", "shape_id"))
         assert sample["object_class"] == sample["object_class"].lower()
+        original_points, original_mask = points.clone(), mask.clone()
+        points.mul_(0.0)  # editing a sample in place leaves the dataset intact
+        mask.fill_(0.5)
+        assert torch.equal(dataset[0]["points"], original_points) and torch.equal(dataset[0]["mask"], original_mask)
 
 
 def test_laso_and_piad_copies_give_the_same_samples(laso_root, piad_root):
