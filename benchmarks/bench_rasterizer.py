@@ -222,7 +222,7 @@ def scene_file(spec: dict, cache_dir: str) -> str:
 
 def configurations(quick: bool) -> list:
     """Every measurement as a config dict (impl, scene, pass, threads, tile size, ...)."""
-    reps = dict(warmup=1, repeats=3, min_time=0.3) if quick else dict(warmup=2, repeats=5, min_time=1.0)
+    reps = dict(warmup=1, repeats=3, min_time=0.3) if quick else dict(warmup=1, repeats=5, min_time=1.0)
     once = dict(warmup=0, repeats=1, min_time=0.0)
     oracle_budget = {"fwd": 3e7, "fwdbwd": 3e7} if quick else {"fwd": 1.5e8, "fwdbwd": 8e7}
     out = []
@@ -252,8 +252,9 @@ def configurations(quick: bool) -> list:
     n_obj = 2 if quick else 8
     geal = dict(objects=n_obj, gaussians=2048, width=112, height=112, channels=64, views=None)
     add("a", f"GEAL {n_obj} obj x 12 views 112^2, 2048 G, 64 ch + ED", geal, threads=(1, 2), mode="RGB+ED",
-        oracle_subset=(1, 1))
-    add("tile", "GEAL workload, tile size", geal, passes=("fwdbwd",), tiles=(8, 16, 32), mode="RGB+ED", oracle=False)
+        oracle_subset=(1, 1), timing=dict(warmup=1, repeats=3, min_time=0.0))
+    add("tile", "GEAL 1 obj x 12 views, tile size", dict(geal, objects=1), passes=("fwdbwd",), tiles=(8, 16, 32),
+        mode="RGB+ED", oracle=False)
     for n in (2048, 20000):
         scene = dict(objects=1, object=6, gaussians=n, width=112, height=112, channels=3, views=[FRONT_VIEW])
         add("b", f"RGB 112^2 1 view, {n} G", scene, threads=(1, 2))
@@ -301,7 +302,19 @@ def machine_info() -> dict:
 
     import geal_splat
 
-    info = {"python": platform.python_version(), "torch": torch.__version__, "platform": platform.platform(),
+    repo = os.path.dirname(HERE)
+    so = [os.path.join(repo, "geal_splat", f) for f in os.listdir(os.path.join(repo, "geal_splat")) if f.endswith(".so")]
+    kernel = {}
+    if so:
+        with open(so[0], "rb") as f:
+            kernel = {"extension_sha1": hashlib.sha1(f.read()).hexdigest()[:12],
+                      "extension_mtime": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(os.path.getmtime(so[0])))}
+    try:
+        kernel["git_head"] = subprocess.run(["git", "-C", repo, "rev-parse", "--short", "HEAD"], capture_output=True,
+                                            text=True).stdout.strip()
+    except OSError:
+        pass
+    info = {"kernel": kernel, "python": platform.python_version(), "torch": torch.__version__, "platform": platform.platform(),
             "cpus": os.cpu_count(),
             "build_info": {k: str(v) for k, v in geal_splat.build_info().items() if k != "parallel_backend"}}
     try:
@@ -355,7 +368,8 @@ def run_all(args) -> dict:
     os.makedirs(cache, exist_ok=True)
     oracle_deadline = None
     for cfg in tqdm(cfgs, desc="benchmarks", unit="cfg"):
-        if cfg["key"] in previous and "error" not in previous[cfg["key"]]:
+        refresh = args.refresh and cfg["group"] in args.refresh.split(",")
+        if cfg["key"] in previous and "error" not in previous[cfg["key"]] and not refresh:
             doc["runs"].append(previous[cfg["key"]])
             continue
         record = dict(cfg)
@@ -397,14 +411,16 @@ def main(argv=None) -> int:
     parser.add_argument("--resume", action="store_true", help="reuse finished configurations from --out's JSON")
     parser.add_argument("--timeout", type=float, default=1800, help="seconds allowed per configuration")
     parser.add_argument("--oracle-budget", type=float, default=None,
-                        help="seconds for all dense-oracle runs together (default 120 quick, 420 full)")
+                        help="seconds for all dense-oracle runs together (default 120 quick, 360 full)")
     parser.add_argument("--only", default=None,
                         help="comma-separated groups to run: a, b, tile, gaussians, big, resolution, channels, breakdown")
+    parser.add_argument("--refresh", default=None,
+                        help="with --resume: comma-separated groups to measure again anyway")
     parser.add_argument("--report-only", action="store_true", help="re-write MD/PNG from the existing JSON")
     parser.add_argument("--worker", nargs=2, metavar=("CONFIG", "SCENE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.oracle_budget is None:
-        args.oracle_budget = 120.0 if args.quick else 420.0
+        args.oracle_budget = 120.0 if args.quick else 360.0
     if args.worker:
         result = _worker(json.loads(args.worker[0]), args.worker[1])
         print("RESULT " + json.dumps(result), flush=True)

@@ -209,7 +209,7 @@ def _plots(runs, out):
     bd = [r for r in runs if r["group"] == "breakdown" and _ok(r)]
     if bd:
         parts = ("projection", "intersection (binning + sort)", "blend forward", "blend backward", "projection backward")
-        fig, ax = plt.subplots(figsize=(7, 4))
+        fig, ax = plt.subplots(figsize=(9, 4))
         names = [f"{r['label']}\n{r['threads']} thr" for r in bd]
         totals = [sum(r["result"]["parts"][p]["median_s"] for p in parts) for r in bd]
         bottom = [0.0] * len(bd)
@@ -222,7 +222,7 @@ def _plots(runs, out):
         ax.set_ylabel("share of fwd+bwd op time (%)")
         ax.set_ylim(0, 110)
         ax.tick_params(axis="x", labelsize=7)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.set_title("where the time goes")
         written.append(_save(fig, out, "breakdown.png"))
         plt.close(fig)
@@ -268,7 +268,7 @@ def write_report(doc: dict, out: str) -> str:
         "",
         f"Command: `{doc['command']}` — started {doc['started']}, finished {doc.get('finished', '(unfinished)')}.",
         f"Machine: {info.get('cpu_model', '?')}, {info.get('cpus')} CPUs, torch {info.get('torch')}, "
-        f"build {info.get('build_info', {})}. "
+        f"build {info.get('build_info', {})}, extension {info.get('kernel', {})}. "
         f"1-minute load average during the runs: {min(loads):.1f} – {max(loads):.1f} (other jobs shared the machine)."
         if loads else "",
         "",
