@@ -31,8 +31,12 @@ def add_parser(subparsers):
                         help="run configuration (default: the shipped %(default)s configuration)")
     parser.add_argument("--max-eval-samples", type=int, default=0,
                         help="evaluate at most this many samples per test set (0 = all; for smoke runs)")
-    parser.add_argument("--max-corrupt-samples", type=int, default=0,
-                        help="evaluate at most this many samples per corrupted set (0 = all)")
+    parser.add_argument("--max-corrupt-samples", type=int, default=8,
+                        help="evaluate at most this many samples per corrupted set, 35 sets (default: %(default)s; "
+                             "0 = all)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch CPU threads (default 0: torch's default, or 1 when the machine is already "
+                             "busier than its core count, where more threads only contend)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     parser.set_defaults(func=run)
@@ -64,16 +68,14 @@ def seen_pairs_subset(dataset):
 
 def evaluate_corruption_suite(model, suite_root, progress: bool, max_samples: int) -> dict:
     """geal.evaluate's corruption tables, restricted to the trained pairs (as the seen table)."""
-    import math
-
-    import numpy as np
-
     from geal.data import open_dataset
-    from geal.evaluate import METRIC_NAMES, evaluate_model, read_corruption_manifest
+    from geal.evaluate import evaluate_model, read_corruption_manifest, summarize_corruptions
 
+    entries, manifest = read_corruption_manifest(suite_root)
     per_level = {}
-    for kind, level, folder in read_corruption_manifest(suite_root):
-        dataset = seen_pairs_subset(open_dataset(folder, "test", setting="seen", training=False))
+    for kind, level, folder in entries:
+        dataset = seen_pairs_subset(open_dataset(folder, manifest.get("split", "test"),
+                                                 setting=manifest.get("setting", "seen"), training=False))
         if len(dataset) == 0:
             continue
         # Drop/add sets vary in point count: evaluate_model batches equal counts only.
@@ -81,21 +83,12 @@ def evaluate_corruption_suite(model, suite_root, progress: bool, max_samples: in
                                 desc=f"{kind}_{level}")
         per_level.setdefault(kind, {})[str(level)] = result["overall"]
         if progress:
-            print(f"  {kind}_{level}: aIoU {100 * result['overall']['aiou']:.1f}%", flush=True)
-
-    def mean(values):
-        values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
-        return float(np.mean(values)) if values else None
-
-    per_kind = {}
-    for kind, levels in per_level.items():
-        entry = {name: mean(levels[lv][name] for lv in levels) for name in METRIC_NAMES}
-        entry["levels"] = [int(lv) for lv in levels]
-        entry["count"] = int(sum(levels[lv]["count"] for lv in levels))
-        per_kind[kind] = entry
-    return {"per_kind": per_kind, "per_level": per_level,
-            "mean": {name: mean(per_kind[k][name] for k in per_kind) for name in METRIC_NAMES}, "mode": "3d",
-            "averaging": "per type: mean over its levels of each level's overall metric; mean: over types"}
+            print(f"  {kind}_{level}: aIoU {100 * result['overall']['aiou']:.1f}% ({result['num_samples']} samples)",
+                  flush=True)
+    result = summarize_corruptions(per_level)
+    result.update(mode="3d", split=manifest.get("split", "test"), setting="trained pairs of the seen test split",
+                  max_samples_per_set=max_samples or None)
+    return result
 
 
 def plot_loss_curves(stage_dirs: dict, path: str) -> str:
@@ -227,7 +220,7 @@ def run(args) -> int:
     from geal.evaluate import corruption_markdown, evaluate_model, results_markdown, write_results
     from geal.train import derived_seed, ensure_synth, seed_everything, stage_dir, train_stage
 
-    start = time.time()
+    start, cpu_start = time.time(), time.process_time()
     timings = {}
     progress = not args.no_progress
     if args.seed < 0:
@@ -238,6 +231,15 @@ def run(args) -> int:
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected an integer >= 0, got {getattr(args, name)}")
     limit = args.max_eval_samples
+    if args.threads < 0:
+        raise ValueError(f"--threads: expected an integer >= 0, got {args.threads}")
+    threads = args.threads
+    if threads == 0 and hasattr(os, "getloadavg") and os.getloadavg()[0] > (os.cpu_count() or 1):
+        threads = 1
+        print(f"[quickstart] the machine is busy (load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): "
+              f"using 1 torch thread (--threads to choose)", flush=True)
+    if threads:
+        torch.set_num_threads(threads)
     run_config = config_module.load(args.config)
     objects = args.objects if args.objects is not None else run_config.data.synth_objects
     out = os.path.abspath(args.out)
@@ -306,6 +308,14 @@ def run(args) -> int:
     if unseen is not None:
         write_results(results_dir, "unseen", unseen, results_markdown(unseen, "Unseen (held-out pairs)"))
     write_results(results_dir, "corruptions", corruptions, corruption_markdown(corruptions))
+    pictures = []
+    try:  # per-class / per-affordance / per-corruption heatmaps (geal.pictures via geal.evaluate)
+        from geal.evaluate import write_corruption_picture, write_result_pictures
+
+        pictures += write_result_pictures(out, "seen", seen)
+        pictures.append(write_corruption_picture(out, "corruptions", corruptions))
+    except ImportError as error:
+        print(f"[quickstart] table pictures skipped: {error}")
     plot_loss_curves({1: results[1].out_dir, 2: results[2].out_dir}, os.path.join(out, "loss_curves.png"))
     picks = []
     for title, dataset in (("seen", seen_test), ("unseen", unseen_test)):
@@ -315,12 +325,15 @@ def run(args) -> int:
     plot_heatmaps(model, picks, os.path.join(out, "heatmaps.png"))
     phase("figures", began)
     timings["total"] = round(time.time() - start, 1)
+    timings["cpu time of this process"] = round(time.process_time() - cpu_start, 1)
 
     lines = [
         "# GEAL quickstart report", "",
         f"geal-synth with {objects} objects (seed {args.seed}); quickstart configuration "
         f"(`config.yaml`); {torch.get_num_threads()} CPU threads on {platform.machine()} "
-        f"({platform.processor() or platform.system()}). Total wall time **{timings['total'] / 60:.1f} min**.", "",
+        f"({platform.processor() or platform.system()}). Total wall time **{timings['total'] / 60:.1f} min** "
+        f"(CPU time {timings['cpu time of this process'] / 60:.1f} min; load average at the end "
+        f"{os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan'):.1f}).", "",
         "Training uses the *unseen* setting's split: the held-out object-affordance pairs (SPEC §5) are "
         "removed from training and validation. **Seen** = test samples of the trained pairs, **unseen** = "
         "test samples of the held-out pairs. The model is the best stage-2 epoch on the validation split "
@@ -343,7 +356,11 @@ def run(args) -> int:
         lines += [results_markdown(unseen, "Unseen (held-out pairs)"), ""]
     else:
         lines += ["## Unseen", "", "This geal-synth draw has no test sample of a held-out pair.", ""]
-    lines += [corruption_markdown(corruptions, "Corruption suite (trained pairs, 7 types x 5 levels)"), "",
+    lines += [corruption_markdown(corruptions, "Corruption suite (trained pairs, 7 types x 5 levels)"), ""]
+    if args.max_corrupt_samples:
+        lines += [f"_At most {args.max_corrupt_samples} samples per corrupted set were evaluated._", ""]
+    lines += [f"![{os.path.splitext(os.path.basename(p))[0]}]({os.path.basename(p)})" for p in pictures] + [""]
+    lines += [
               "## Training", "", "| stage | epochs | best epoch | best val aIoU % | feature cache hits / misses |",
               "|---|---:|---:|---:|---|"]
     for stage, result in results.items():

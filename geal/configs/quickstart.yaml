@@ -12,20 +12,23 @@ model:
   decoder_ffn_dim: 512
   mixer_channel_hidden: 256
   text_finetune: false
+  grid2d: 7                   # fuse/decode the 2D levels on a 7x7 grid (4x fewer tokens than 14x14)
+  cam_dims: [64, 16]          # CAM on 16 channels instead of 64 (the 112x112 maps dominate a CPU step)
+  cam_up_channels: [64, 32, 16]
 
 data:
   root: null
   setting: seen
-  synth_objects: 24
+  synth_objects: 76          # 4 instances of each of the 19 geal-synth classes (>= 57 for a validation split)
   synth_seed: 0
   synth_format: laso
-  max_val_samples: 0
+  max_val_samples: 16
   feature_cache: true
 
 stage1:
-  epochs: 4
-  batch_size: 8
-  lr: 1.0e-3
+  epochs: 3
+  batch_size: 4
+  lr: 5.0e-4
   weight_decay: 1.0e-3
   text_encoder_lr: 0.0
   lr_step_size: 10
@@ -38,9 +41,9 @@ stage1:
   max_steps_per_epoch: 0
 
 stage2:
-  epochs: 8
-  batch_size: 8
-  lr: 1.0e-3
+  epochs: 6
+  batch_size: 4
+  lr: 5.0e-4
   weight_decay: 1.0e-3
   text_encoder_lr: 0.0
   lr_step_size: 10
