@@ -381,3 +381,63 @@ def write_results(out_dir, name: str, result: dict, markdown: str) -> dict:
     with atomic_write(md_path, "w", encoding="utf-8") as handle:
         handle.write(markdown)
     return {"json": json_path, "md": md_path}
+
+
+# --------------------------------------------------------------------------------------------------
+# pictures (PNG heatmaps through geal.pictures)
+
+
+def _metric_rows(table: dict) -> list:
+    """[[AUC %, aIoU %, SIM, MAE] per entry] with None kept (blank cells)."""
+    rows = []
+    for entry in table.values():
+        rows.append([None if entry["auc"] is None else 100 * entry["auc"], 100 * entry["aiou"], entry["sim"],
+                     entry["mae"]])
+    return rows
+
+
+def write_result_pictures(out_dir, name: str, result: dict) -> list:
+    """Heatmaps of ``evaluate_model``'s per-class and per-affordance tables (AUC %, aIoU %, SIM, MAE).
+
+    Returns:
+        the PNG paths written.
+    """
+    from geal.pictures import heatmap
+
+    paths = []
+    columns = ["AUC %", "aIoU %", "SIM", "MAE"]
+    for key, label in (("per_class", "object class"), ("per_affordance", "affordance")):
+        table = result[key]
+        if not table:
+            continue
+        path = os.path.join(out_dir, f"{name}_{key}.png")
+        heatmap(_metric_rows(table), [f"{k} ({v['count']})" for k, v in table.items()], columns, path,
+                title=f"{name}: per {label}", value_format="{:.2f}", colorbar_label="value")
+        paths.append(path)
+    return paths
+
+
+def write_corruption_picture(out_dir, name: str, result: dict) -> str:
+    """Heatmap of aIoU % per corruption type (rows) and level (columns), with the per-type mean."""
+    from geal.pictures import heatmap
+
+    kinds = list(result["per_level"])
+    levels = sorted({int(lv) for levels in result["per_level"].values() for lv in levels})
+    values = [[100 * result["per_level"][k][str(lv)]["aiou"] if str(lv) in result["per_level"][k] else None
+               for lv in levels] + [100 * result["per_kind"][k]["aiou"]] for k in kinds]
+    path = os.path.join(out_dir, f"{name}.png")
+    heatmap(values, kinds, [f"L{lv}" for lv in levels] + ["mean"], path, title="aIoU % under corruption",
+            value_format="{:.1f}", colorbar_label="aIoU %")
+    return path
+
+
+def write_ablation_picture(out_dir, name: str, result: dict) -> str:
+    """Heatmap of the ablation rows (variants) against AUC %, aIoU %, SIM, MAE."""
+    from geal.pictures import heatmap
+
+    rows = result["rows"]
+    path = os.path.join(out_dir, f"{name}.png")
+    heatmap(_metric_rows({k: r["overall"] for k, r in rows.items()}), [r["label"] for r in rows.values()],
+            ["AUC %", "aIoU %", "SIM", "MAE"], path, title="Ablation (Table 5)", value_format="{:.2f}",
+            colorbar_label="value")
+    return path

@@ -40,6 +40,7 @@ def add_parser(subparsers):
                         help="Table 5 rows to evaluate: 2d, 3d, 2d3d_cam, full (each ROW=CHECKPOINT or ROW)")
     parser.add_argument("--max-samples", type=int, default=0, metavar="N",
                         help="score only the first N samples of each set (0 = all; for quick looks)")
+    parser.add_argument("--no-png", action="store_true", help="skip the PNG heatmaps of the tables")
     parser.add_argument("--no-progress", action="store_true", help="hide the tqdm progress bars")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
     parser.set_defaults(func=run)
@@ -68,7 +69,8 @@ def run(args) -> int:
 
     from geal.data import open_dataset
     from geal.evaluate import (ablation_markdown, corruption_markdown, evaluate_ablation, evaluate_corruptions,
-                               evaluate_model, model_flags, results_markdown, write_results)
+                               evaluate_model, model_flags, results_markdown, write_ablation_picture,
+                               write_corruption_picture, write_result_pictures, write_results)
     from geal.predict import check_mode, load_model
 
     if args.batch_size < 1:
@@ -79,7 +81,7 @@ def run(args) -> int:
         raise FileNotFoundError(f"--data: no such folder: {args.data}")
     progress = not args.no_progress
     dataset = open_dataset(args.data, args.subset, setting=args.split, training=False)
-    written = []
+    written, pictures = [], []
 
     if args.ablation:
         rows = parse_ablation(args.ablation, args.checkpoint)
@@ -95,6 +97,8 @@ def run(args) -> int:
         markdown = ablation_markdown(result, title=f"Ablation (Table 5), {args.split}, {args.subset} split")
         print(markdown)
         written.append(write_results(args.out, f"ablation_{args.split}", result, markdown))
+        if not args.no_png:
+            pictures.append(write_ablation_picture(args.out, f"ablation_{args.split}", result))
     else:
         if not args.checkpoint:
             raise ValueError("--checkpoint: required (or use --ablation ROW=CK ...)")
@@ -116,6 +120,8 @@ def run(args) -> int:
                                                   f"samples, {args.mode} branch)")
         print(markdown)
         written.append(write_results(args.out, f"eval_{args.split}", result, markdown))
+        if not args.no_png:
+            pictures.extend(write_result_pictures(args.out, f"eval_{args.split}", result))
         if args.corrupt:
             corrupted = evaluate_corruptions(loaded.model, args.corrupt,
                                              batch_size=args.batch_size, mode=args.mode,
@@ -124,6 +130,10 @@ def run(args) -> int:
             markdown = corruption_markdown(corrupted, title=f"Corruptions ({os.path.basename(os.path.abspath(args.corrupt))})")
             print(markdown)
             written.append(write_results(args.out, "eval_corrupt", corrupted, markdown))
+            if not args.no_png:
+                pictures.append(write_corruption_picture(args.out, "eval_corrupt", corrupted))
     for paths in written:
         print(f"wrote {paths['md']} and {paths['json']}")
+    for path in pictures:
+        print(f"wrote {path}")
     return 0

@@ -129,6 +129,15 @@ def test_summarize_corruptions_averages_levels_and_skips_undefined_auc():
     assert "| jitter | 5 |" in markdown and "| scale | 2 |" in markdown
 
 
+def test_corruption_picture_is_written(tmp_path):
+    from geal.evaluate import write_corruption_picture
+
+    entry = {"auc": 0.7, "aiou": 0.2, "sim": 0.3, "mae": 0.2, "count": 2}
+    summary = summarize_corruptions({"jitter": {"1": entry, "2": dict(entry, aiou=0.1)}, "rotate": {"1": entry}})
+    path = write_corruption_picture(tmp_path, "corrupt", summary)
+    assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+
+
 def test_evaluate_corruptions_per_type_is_the_mean_over_levels(loaded, synth, tmp_path):
     from geal.corrupt import write_suite
 
@@ -175,6 +184,8 @@ def test_eval_cli_writes_markdown_and_json(checkpoint, synth, tmp_path, capsys):
     result = json.loads((out / "eval_seen.json").read_text())
     assert result["flags"]["use_gafm"] is True and result["stage"] == 2
     assert (out / "eval_seen.md").read_text().count("|") > 20
+    for png in ("eval_seen_per_class.png", "eval_seen_per_affordance.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out.glob(".*.tmp"))
 
     code = main(["eval", "--data", str(synth), "--ablation", f"2d={checkpoint}", f"full={checkpoint}",
@@ -182,6 +193,7 @@ def test_eval_cli_writes_markdown_and_json(checkpoint, synth, tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     table = (out / "ablation_seen.md").read_text()
     assert "2D only" in table and "full (with GAFM)" in table
+    assert (out / "ablation_seen.png").is_file()
 
 
 def test_eval_cli_bad_arguments_give_clear_messages(checkpoint, synth, tmp_path, capsys):
