@@ -107,8 +107,10 @@ def bench_ops(repeats: int) -> list[dict]:
     feats = torch.randn(B, 512, 512)
     add("three_nn_interpolate", f"B={B} N={N} from S=512 C=512",
         lambda: three_nn_interpolate(pts, centres, feats), lambda: three_nn_baseline(pts, centres, feats),
-        lambda: torch.allclose(three_nn_interpolate(pts, centres, feats), three_nn_baseline(pts, centres, feats),
-                               atol=1e-3))
+        # Checked against a float64 brute force: the float32 cdist baseline itself is off by ~3e-2
+        # where targets coincide with sources (cdist's expanded form), ours recomputes exactly.
+        lambda: torch.allclose(three_nn_interpolate(pts, centres, feats).double(),
+                               three_nn_baseline(pts.double(), centres.double(), feats.double()), atol=1e-4))
     return rows
 
 
@@ -189,7 +191,10 @@ def to_markdown(result: dict) -> str:
              f"Machine: {result['machine']}; torch {result['torch']}, {result['threads']} thread(s); "
              f"load average at start {result['load_average']}.", ""]
     if result.get("ops"):
-        lines += ["| op | shape | ours (ms) | baseline (ms) | speed-up | same result |", "|---|---|---|---|---|---|"]
+        lines += ["Baselines: FPS in [B, N, 3] layout, ball query by sorting masked indices, 3-NN via "
+                  "torch.cdist + gather. 'same result': ours equals the baseline (FPS, ball query) or a "
+                  "float64 brute force to 1e-4 (3-NN).", "",
+                  "| op | shape | ours (ms) | baseline (ms) | speed-up | same result |", "|---|---|---|---|---|---|"]
         for r in result["ops"]:
             lines.append(f"| {r['op']} | {r['shape']} | {r['ours']['median_s'] * 1e3:.2f} | "
                          f"{r['baseline']['median_s'] * 1e3:.2f} | x{r['speedup']:.2f} | {r.get('matches_baseline')} |")
@@ -243,11 +248,15 @@ def main(argv=None) -> int:
     result = {"machine": f"{platform.machine()} {os.cpu_count()} CPUs ({platform.processor() or platform.node()})",
               "torch": torch.__version__, "threads": torch.get_num_threads(),
               "load_average": [round(v, 2) for v in os.getloadavg()]}
+    base = os.path.join(args.out, "point_ops")
+    if args.part != "all" and os.path.isfile(base + ".json"):
+        with open(base + ".json") as f:  # keep the part not rerun
+            previous = json.load(f)
+        result.update({k: previous[k] for k in ("ops", "model") if k in previous})
     if args.part in ("ops", "all"):
         result["ops"] = bench_ops(args.repeats)
     if args.part in ("model", "all"):
         result["model"] = bench_model(max(1, args.repeats - 2))
-    base = os.path.join(args.out, "point_ops")
     write_atomic(base + ".json", json.dumps(result, indent=2))
     write_atomic(base + ".md", to_markdown(result))
     plot(result, base + ".png")

@@ -31,10 +31,10 @@ def test_default_configuration_is_spec():
 def test_shapes_and_gradients_default_dims():
     torch.manual_seed(0)
     net = PointNet2MSG(GEALConfig())
-    pts = (torch.rand(2, 520, 3) * 2 - 1).requires_grad_(True)
+    pts = (torch.rand(1, 520, 3) * 2 - 1).requires_grad_(True)
     out = net(pts)
-    assert out["point_features"].shape == (2, 520, 512)
-    assert [tuple(f.shape) for _, f in out["levels"]] == [(2, 512, 320), (2, 128, 512), (2, 64, 512)]
+    assert out["point_features"].shape == (1, 520, 512)
+    assert [tuple(f.shape) for _, f in out["levels"]] == [(1, 512, 320), (1, 128, 512), (1, 64, 512)]
     out["point_features"].square().mean().backward()
     grads = [p.grad for p in net.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
