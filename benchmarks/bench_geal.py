@@ -12,8 +12,8 @@
    text encoder, rest of the forward, backward, optimizer) for the quickstart model and the paper's.
 
 Outputs: bench_geal.json (everything), bench_geal.md (the tables), bench_geal_accuracy.png,
-bench_geal_corruptions.png, bench_geal_step_split.png. Training runs live under
-benchmarks/results/work/ and are reused when present (a rerun only redoes what is missing).
+bench_geal_corruptions.png, bench_geal_step_split.png. Training runs live under --work (outside the
+repository) and are reused when present (a rerun only redoes what is missing).
 
 Run:  python benchmarks/bench_geal.py                 # everything
       python benchmarks/bench_geal.py --part timing   # only the step split
@@ -26,6 +26,7 @@ import copy
 import json
 import os
 import sys
+import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -144,7 +145,7 @@ def accuracy_part(args, log) -> dict:
     from geal.evaluate import evaluate_model
     from geal.predict import load_model
 
-    work = os.path.join(args.out, "work")
+    work = args.work
     protocol = "separate" if args.separate_seen else "shared"
     results = {"configs": {}, "longer_factor": LONGER_FACTOR, "epochs_scale": args.epochs_scale, "protocol": protocol,
                "arguments": {k: v for k, v in vars(args).items() if k != "out"}}
@@ -234,6 +235,19 @@ def accuracy_markdown(accuracy: dict) -> str:
                 mae = "—" if m["mae"] is None else f"{m['mae']:.3f}"
                 lines.append(f"| {name} | {variant} | {split} | {_pct(m['auc'])} | {_pct(m['aiou'])} | {sim} | "
                              f"{mae} | {seconds} |")
+    lines += ["", "What was run (per configuration):", ""]
+    for name, entry in accuracy["configs"].items():
+        config, run = entry["config"], entry.get("run", {})
+        arguments = run.get("arguments", {})
+        steps = config["stage1"]["max_steps_per_epoch"]
+        lines.append(
+            f"- **{name}**: geal-synth {config['data']['synth_objects']} objects, stage 1 "
+            f"{config['stage1']['epochs']} epochs, stage 2 {config['stage2']['epochs']} epochs, batch "
+            f"{config['stage2']['batch_size']}, {'at most ' + str(steps) if steps else 'all'} steps per epoch, "
+            f"{config['data']['max_val_samples'] or 'all'} validation samples per epoch; model section "
+            f"`{json.dumps(config['model'])}`; protocol {run.get('protocol', '?')}; corrupted sets: "
+            f"{len(arguments.get('kinds', []))} types x {len(arguments.get('levels', []))} levels, "
+            f"{arguments.get('corrupt_samples') or 'all'} samples each.")
     lines += ["", "### aIoU % per corruption type (mean over levels)", ""]
     kinds = None
     for name, entry in accuracy["configs"].items():
@@ -290,6 +304,7 @@ def plot_corruptions(accuracy: dict, path: str) -> None:
                 xs = sorted(int(lv) for lv in levels)
                 axis.plot(xs, [100 * levels[str(lv)]["aiou"] for lv in xs], style, marker="o", markersize=3,
                           color=plt.cm.tab10(index), label=kind if variant == "full" else None)
+        axis.set_xticks([1, 2, 3, 4, 5])
         axis.set_xlabel("severity level")
         axis.set_ylabel("aIoU %")
         axis.set_title(f"{name}: full (solid) vs 3D-only (dashed)")
@@ -336,6 +351,9 @@ def write_atomic(path: str, text: str) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--part", choices=("all", "accuracy", "timing"), default="all")
+    parser.add_argument("--work", default=os.path.join(tempfile.gettempdir(), "geal-bench-work"),
+                        help="folder of the training runs, data and corrupted suites (outside the repository; "
+                             "reused by reruns; default: %(default)s)")
     parser.add_argument("--out", default=RESULTS, help="results folder (default benchmarks/results)")
     parser.add_argument("--configs", nargs="+", default=["quickstart", "longer"], choices=("quickstart", "longer"))
     parser.add_argument("--epochs-scale", type=float, default=1.0,
@@ -365,11 +383,6 @@ def main(argv=None) -> int:
     args.kinds = tuple(args.kinds or CORRUPTIONS)
     os.makedirs(args.out, exist_ok=True)
     json_path = os.path.join(args.out, "bench_geal.json")
-    results = {}
-    if os.path.isfile(json_path):
-        with open(json_path) as handle:
-            results = json.load(handle)  # keep the other part's results when one part reruns
-
     def log(message):
         print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
 
@@ -377,17 +390,37 @@ def main(argv=None) -> int:
 
     import torch
 
-    results["machine"] = {"platform": platform.platform(), "cpu_count": os.cpu_count(),
-                          "torch_threads": torch.get_num_threads(), "torch": torch.__version__}
+    timing = accuracy = None
     if args.part in ("all", "timing"):
         start = time.perf_counter()
-        results["timing"] = timing_part(args, log)
-        results["timing_seconds"] = time.perf_counter() - start
-        plot_step_split(results["timing"], os.path.join(args.out, "bench_geal_step_split.png"))
+        timing = timing_part(args, log)
+        timing_seconds = time.perf_counter() - start
     if args.part in ("all", "accuracy"):
         start = time.perf_counter()
-        results["accuracy"] = accuracy_part(args, log)
-        results["accuracy_seconds"] = time.perf_counter() - start
+        accuracy = accuracy_part(args, log)
+        accuracy["seconds"] = time.perf_counter() - start
+
+    # Merge into the results on disk (read now, not at start: another part may have finished meanwhile).
+    results = {}
+    if os.path.isfile(json_path):
+        with open(json_path) as handle:
+            results = json.load(handle)
+    results["machine"] = {"platform": platform.platform(), "cpu_count": os.cpu_count(),
+                          "torch_threads": torch.get_num_threads(), "torch": torch.__version__}
+    if timing is not None:
+        results["timing"] = timing
+        results["timing_seconds"] = timing_seconds
+        plot_step_split(results["timing"], os.path.join(args.out, "bench_geal_step_split.png"))
+    if accuracy is not None:
+        previous = results.get("accuracy", {}).get("configs", {})
+        # A run of some configurations keeps the others' earlier results (each records its own settings).
+        for name, entry in accuracy["configs"].items():
+            entry["run"] = {k: accuracy[k] for k in accuracy if k != "configs"}
+        accuracy["configs"] = {**{k: v for k, v in previous.items() if k not in accuracy["configs"]},
+                               **accuracy["configs"]}
+        order = ("quickstart", "longer")
+        accuracy["configs"] = dict(sorted(accuracy["configs"].items(), key=lambda kv: order.index(kv[0])))
+        results["accuracy"] = accuracy
         plot_accuracy(results["accuracy"], os.path.join(args.out, "bench_geal_accuracy.png"))
         plot_corruptions(results["accuracy"], os.path.join(args.out, "bench_geal_corruptions.png"))
     results["date_utc"] = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
