@@ -19,7 +19,7 @@ struct Checked {
 Checked check_raster_inputs(const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& colors,
                             const at::Tensor& opacities, const c10::optional<at::Tensor>& backgrounds,
                             const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width,
-                            int64_t height, int64_t tile_size) {
+                            int64_t height, int64_t tile_size, bool check_values) {
   TORCH_CHECK(means2d.dim() == 3 && means2d.size(2) == 2, "means2d must be [I, N, 2], got ", means2d.sizes());
   const auto dtype = means2d.scalar_type();
   TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "means2d must be float32 or float64, got ", dtype);
@@ -58,12 +58,16 @@ Checked check_raster_inputs(const at::Tensor& means2d, const at::Tensor& conics,
     check_cpu_float(*backgrounds, "backgrounds", dtype);
     check_shape(*backgrounds, "backgrounds", {r.I, r.D});
     r.backgrounds = backgrounds->contiguous();
-    check_finite(r.backgrounds, "backgrounds");
   }
-  check_finite(r.means2d, "means2d");
-  check_finite(r.conics, "conics");
-  check_finite(r.colors, "colors");
-  check_finite(r.opacities, "opacities");
+  // NaN/Inf checks cost a pass over the inputs: the forward makes them, the backward (same
+  // inputs, saved by autograd) skips them. Index consistency is always checked.
+  if (check_values) {
+    if (r.backgrounds.defined()) check_finite(r.backgrounds, "backgrounds");
+    check_finite(r.means2d, "means2d");
+    check_finite(r.conics, "conics");
+    check_finite(r.colors, "colors");
+    check_finite(r.opacities, "opacities");
+  }
   if (r.tile_offsets.numel() > 0) {
     const at::Tensor flat = r.tile_offsets.reshape({-1});
     TORCH_CHECK(flat[0].item<int64_t>() == 0 && flat[-1].item<int64_t>() <= r.M &&
@@ -100,7 +104,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels(
     const c10::optional<at::Tensor>& backgrounds, const at::Tensor& tile_offsets, const at::Tensor& flat_ids,
     int64_t width, int64_t height, int64_t tile_size, int64_t topk) {
   const Checked c =
-      check_raster_inputs(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size);
+      check_raster_inputs(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
+                          true);
   TORCH_CHECK(topk >= 0, "topk must be >= 0, got ", topk);
   auto opts = c.means2d.options();
   at::Tensor out_colors = at::empty({c.I, height, width, c.D}, opts);
@@ -122,7 +127,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize
     int64_t width, int64_t height, int64_t tile_size, const at::Tensor& v_render_colors,
     const at::Tensor& v_render_alphas) {
   const Checked c =
-      check_raster_inputs(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size);
+      check_raster_inputs(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
+                          false);
   const auto dtype = c.means2d.scalar_type();
   check_cpu_float(v_render_colors, "v_render_colors", dtype);
   check_cpu_float(v_render_alphas, "v_render_alphas", dtype);

@@ -79,11 +79,17 @@ inline bool tile_rect(const IntersectArgs<T>& a, int64_t i, int64_t n, int64_t r
   return true;
 }
 
+// Images per parallel chunk: small scenes run inline (a parallel region costs more than they do).
+template <typename T>
+inline int64_t images_grain(const IntersectArgs<T>& a) {
+  return std::max<int64_t>(1, 16384 / std::max<int64_t>(a.N, 1));
+}
+
 // Pass 1: counts[i * tiles + t] = number of Gaussians touching tile t of image i.
 template <typename T, typename ParallelFor>
 void intersect_count(const IntersectArgs<T>& a, int64_t* counts, ParallelFor&& pf) {
   const int64_t tx = a.tiles_x(), tiles = tx * a.tiles_y();
-  pf(a.I, 1, [&](int64_t begin, int64_t end) {
+  pf(a.I, images_grain(a), [&](int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i) {
       int64_t* cnt = counts + i * tiles;
       std::fill(cnt, cnt + tiles, int64_t(0));
@@ -112,7 +118,7 @@ inline int64_t exclusive_scan(const int64_t* counts, int64_t* offsets, int64_t l
 template <typename T, typename ParallelFor>
 void intersect_fill(const IntersectArgs<T>& a, const int64_t* offsets, int32_t* flat_ids, ParallelFor&& pf) {
   const int64_t tx = a.tiles_x(), tiles = tx * a.tiles_y();
-  pf(a.I, 1, [&](int64_t begin, int64_t end) {
+  pf(a.I, images_grain(a), [&](int64_t begin, int64_t end) {
     std::vector<int64_t> order, cursor(tiles);
     std::vector<int64_t> rects;
     for (int64_t i = begin; i < end; ++i) {

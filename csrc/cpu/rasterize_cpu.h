@@ -36,6 +36,18 @@ struct RasterArgs {
   int64_t tiles_y() const { return (height + tile_size - 1) / tile_size; }
   int64_t tiles() const { return tiles_x() * tiles_y(); }
   int64_t range_end(int64_t item) const { return item + 1 < I * tiles() ? tile_offsets[item + 1] : M; }
+  // (image, tile) items per parallel chunk, from the average work of an item (list length x pixels):
+  // small renders run inline, since a parallel region costs more than they do.
+  int64_t items_grain() const {
+    const int64_t items = std::max<int64_t>(I * tiles(), 1);
+    const int64_t work = (M / items + 1) * tile_size * tile_size * (D + 4);
+    return std::max<int64_t>(1, (int64_t(1) << 18) / work);
+  }
+  // Output rows (images or colour rows) per chunk of the gradient reduction.
+  int64_t rows_grain(int64_t rows) const {
+    const int64_t work = (M / std::max<int64_t>(rows, 1) + 1) * (D + 6);
+    return std::max<int64_t>(1, (int64_t(1) << 16) / work);
+  }
 };
 
 // One tile's Gaussians gathered into contiguous arrays (structure of arrays) in blend order,
@@ -139,6 +151,25 @@ inline void traverse_tile(const TileList<T>& g, int64_t x0, int64_t y0, int64_t 
   }
 }
 
+// out[d] += w * c[d] for d < D (no aliasing, so it vectorises without run-time checks).
+template <typename T>
+inline void axpy(T* __restrict out, const T* __restrict c, T w, int64_t D) {
+#pragma omp simd
+  for (int64_t d = 0; d < D; ++d) out[d] += w * c[d];
+}
+
+// Returns g . c and adds w * g to vc (no aliasing, so it vectorises without run-time checks).
+template <typename T>
+inline T dot_and_axpy(const T* __restrict g, const T* __restrict c, T* __restrict vc, T w, int64_t D) {
+  T gc = 0;
+#pragma omp simd reduction(+ : gc)
+  for (int64_t d = 0; d < D; ++d) {
+    gc += g[d] * c[d];
+    vc[d] += g[d] * w;
+  }
+  return gc;
+}
+
 // Forward outputs: out_colors [I,H,W,D], out_alphas [I,H,W], and when K > 0 topk_ids [I,H,W,K]
 // (int32 Gaussian index, -1 where empty) and topk_weights [I,H,W,K] (alpha_i T_i, decreasing,
 // ties keep the front-most, 0 where empty).
@@ -146,7 +177,7 @@ template <typename T, typename ParallelFor>
 void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_alphas, int32_t* topk_ids,
                        T* topk_weights, ParallelFor&& pf) {
   const int64_t tx = a.tiles_x(), tiles = a.tiles(), ts = a.tile_size, D = a.D;
-  pf(a.I * tiles, 1, [&](int64_t begin, int64_t end) {
+  pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
     TileList<T> g;
     std::vector<T> trans(ts * ts);
     std::vector<uint8_t> done(ts * ts);
@@ -169,10 +200,7 @@ void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_
       traverse_tile(g, x0, y0, tw, th, trans.data(), done.data(), [&](int64_t k, int64_t p, T alpha, T, T tr) {
         const int64_t pix = pixel_index(p);
         const T w = alpha * tr;
-        T* out = out_colors + pix * D;
-        const T* c = g.col.data() + k * D;
-#pragma omp simd
-        for (int64_t d = 0; d < D; ++d) out[d] += w * c[d];
+        axpy(out_colors + pix * D, g.col.data() + k * D, w, D);
         if (K > 0) {
           T* kw = topk_weights + pix * K;
           int32_t* kid = topk_ids + pix * K;
@@ -224,7 +252,7 @@ template <typename T, typename ParallelFor>
 void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const EntryGrads<T>& eg,
                               ParallelFor&& pf) {
   const int64_t tx = a.tiles_x(), tiles = a.tiles(), ts = a.tile_size, D = a.D;
-  pf(a.I * tiles, 1, [&](int64_t begin, int64_t end) {
+  pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
     TileList<T> g;
     std::vector<T> trans(ts * ts), vcol(D);
     std::vector<uint8_t> done(ts * ts);
@@ -270,13 +298,7 @@ void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v
           const T raw = g.op[k] * h.gauss;
           const T alpha = std::min(T(kAlphaMax), raw);
           const T w = alpha * h.trans;
-          T gc = 0;
-          T* vc = vcol.data();
-#pragma omp simd reduction(+ : gc)
-          for (int64_t d = 0; d < D; ++d) {
-            gc += gout[d] * c[d];
-            vc[d] += gout[d] * w;
-          }
+          const T gc = dot_and_axpy(gout, c, vcol.data(), w, D);
           const double v_a = double(h.trans) * double(gc) - suffix[h.p] / (1.0 - double(alpha));
           suffix[h.p] += double(gc) * double(w);
           if (!(raw <= T(kAlphaMax))) continue;  // clamped: alpha does not depend on o or sigma
@@ -312,7 +334,7 @@ void rasterize_backward_reduce(const RasterArgs<T>& a, const EntryGrads<T>& eg, 
                                T* v_colors, T* v_opacities, T* v_backgrounds, ParallelFor&& pf) {
   const int64_t tiles = a.tiles(), D = a.D;
   auto image_begin = [&](int64_t i) { return i < a.I ? a.tile_offsets[i * tiles] : a.M; };
-  pf(a.I, 1, [&](int64_t begin, int64_t end) {
+  pf(a.I, a.rows_grain(a.I), [&](int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i) {
       for (int64_t e = image_begin(i); e < image_begin(i + 1); ++e) {
         const int64_t in = i * a.N + a.flat_ids[e];
@@ -326,7 +348,7 @@ void rasterize_backward_reduce(const RasterArgs<T>& a, const EntryGrads<T>& eg, 
     }
   });
   const int64_t rc = a.I / a.Jc;
-  pf(a.Jc, 1, [&](int64_t begin, int64_t end) {
+  pf(a.Jc, a.rows_grain(a.Jc), [&](int64_t begin, int64_t end) {
     for (int64_t j = begin; j < end; ++j)
       for (int64_t e = image_begin(j * rc); e < image_begin((j + 1) * rc); ++e) {
         T* dst = v_colors + (j * a.N + a.flat_ids[e]) * D;
@@ -336,7 +358,7 @@ void rasterize_backward_reduce(const RasterArgs<T>& a, const EntryGrads<T>& eg, 
       }
   });
   const int64_t ro = a.I / a.Jo;
-  pf(a.Jo, 1, [&](int64_t begin, int64_t end) {
+  pf(a.Jo, a.rows_grain(a.Jo), [&](int64_t begin, int64_t end) {
     for (int64_t j = begin; j < end; ++j)
       for (int64_t e = image_begin(j * ro); e < image_begin((j + 1) * ro); ++e)
         v_opacities[j * a.N + a.flat_ids[e]] += eg.v_opacities[e];
