@@ -205,8 +205,11 @@ def timing_part(args, log) -> dict:
         model = GEAL(run_config.model_config())
         batch = synth_batch(batch_size)
         log(f"timing a stage-2 step of the {name} model, batch {batch_size}")
+        load_before = os.getloadavg()[0]
         results[name] = time_stage2_steps(model, batch, steps=args.steps, warmup=1, stage_cfg=run_config.stage2,
                                           progress=False)
+        # Other processes on the machine stretch wall times: keep the 1-minute load averages with them.
+        results[name]["load_average_1min"] = [load_before, os.getloadavg()[0]]
     return results
 
 
@@ -435,6 +438,10 @@ def main(argv=None) -> int:
     if "timing" in results:
         for name, timing in results["timing"].items():
             sections.append(timing_markdown(timing, title=f"Stage-2 step wall-time split: {name} model"))
+            if "load_average_1min" in timing:
+                before, after = timing["load_average_1min"]
+                sections.append(f"1-minute load average before / after: {before:.1f} / {after:.1f} "
+                                f"on {results['machine']['cpu_count']} CPUs (other processes stretch wall times).\n")
         sections.append("![step split](bench_geal_step_split.png)\n")
     if "accuracy" in results:
         sections.append(accuracy_markdown(results["accuracy"]))

@@ -68,9 +68,10 @@ def run(args) -> int:
     import os
 
     from geal.data import open_dataset
-    from geal.evaluate import (ablation_markdown, corruption_markdown, evaluate_ablation, evaluate_corruptions,
-                               evaluate_model, model_flags, results_markdown, write_ablation_picture,
-                               write_corruption_picture, write_result_pictures, write_results)
+    from geal.evaluate import (ABLATION_ROWS, ablation_markdown, corruption_markdown, evaluate_ablation,
+                               evaluate_corruptions, evaluate_model, model_flags, results_markdown,
+                               write_ablation_picture, write_corruption_picture, write_result_pictures,
+                               write_results)
     from geal.predict import check_mode, load_model
 
     if args.batch_size < 1:
@@ -90,7 +91,11 @@ def run(args) -> int:
         for row, checkpoint in rows.items():
             if checkpoint not in cache:
                 cache[checkpoint] = load_model(checkpoint)
-            models[row] = (cache[checkpoint].model, checkpoint)
+            loaded = cache[checkpoint]
+            if ABLATION_ROWS[row][1] == "3d" and loaded.stage == 1:
+                raise ValueError(f"--ablation {row}: {checkpoint} is a stage-1 checkpoint, whose 3D branch is "
+                                 "untrained; give the stage-2 checkpoint (stage2/best.pt)")
+            models[row] = (loaded.model, checkpoint)
         result = evaluate_ablation(models, dataset, batch_size=args.batch_size, max_samples=args.max_samples,
                                    progress=progress)
         result.update(data=os.path.abspath(args.data), setting=args.split, subset=args.subset)

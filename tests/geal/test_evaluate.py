@@ -197,7 +197,9 @@ def test_eval_cli_writes_markdown_and_json(checkpoint, synth, tmp_path, capsys):
 
 
 def test_eval_cli_bad_arguments_give_clear_messages(checkpoint, synth, tmp_path, capsys):
+    stage1 = write_tiny_checkpoint(tmp_path / "stage1.pt", stage=1)
     cases = [
+        (["--data", str(synth), "--ablation", f"full={stage1}"], "stage-1 checkpoint"),
         (["--checkpoint", str(checkpoint), "--data", str(tmp_path / "none")], "--data"),
         (["--checkpoint", str(tmp_path / "none.pt"), "--data", str(synth)], "--checkpoint"),
         (["--data", str(synth)], "--checkpoint"),
