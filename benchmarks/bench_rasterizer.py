@@ -19,8 +19,8 @@ Method:
   input (means, quats, scales, opacities, colours).
 - The dense oracle (geal_splat._torch_impl) is timed on the same work where its dense
   pixel × Gaussian evaluation fits the time budget; for the 8-object GEAL batch it runs on one
-  (object, view) image and is scaled by the number of images, which is exact for a dense
-  evaluation (every image costs pixels × Gaussians regardless of content). Skips are recorded with
+  (object, view) image and is scaled by the number of images (a dense evaluation costs
+  pixels × Gaussians per image whatever the content, so its time is proportional to the images). Skips are recorded with
   the reason.
 - Thread counts are set with ``torch.set_num_threads`` in the worker. Each run also records the
   process CPU time (``time.process_time``, all threads): on a machine shared with other jobs the
@@ -247,7 +247,7 @@ def configurations(quick: bool) -> list:
                         out.append(o)
                     else:
                         out.append(dict(o, skip=f"dense oracle skipped: {pairs:.2e} pixel x Gaussian pairs exceed the "
-                                                f"{p} budget of {oracle_budget[p]:.0e}"))
+                                                f"{p} budget of {oracle_budget[p]:.2g}"))
 
     n_obj = 2 if quick else 8
     geal = dict(objects=n_obj, gaussians=2048, width=112, height=112, channels=64, views=None)
@@ -368,7 +368,8 @@ def run_all(args) -> dict:
     os.makedirs(cache, exist_ok=True)
     oracle_deadline = None
     for cfg in tqdm(cfgs, desc="benchmarks", unit="cfg"):
-        refresh = args.refresh and cfg["group"] in args.refresh.split(",")
+        # Refreshing re-times the kernel only: the oracle does not change when the kernel does.
+        refresh = args.refresh and cfg["group"] in args.refresh.split(",") and cfg["impl"] == "kernel"
         if cfg["key"] in previous and "error" not in previous[cfg["key"]] and not refresh:
             doc["runs"].append(previous[cfg["key"]])
             continue
@@ -415,7 +416,7 @@ def main(argv=None) -> int:
     parser.add_argument("--only", default=None,
                         help="comma-separated groups to run: a, b, tile, gaussians, big, resolution, channels, breakdown")
     parser.add_argument("--refresh", default=None,
-                        help="with --resume: comma-separated groups to measure again anyway")
+                        help="with --resume: comma-separated groups whose kernel runs are measured again")
     parser.add_argument("--report-only", action="store_true", help="re-write MD/PNG from the existing JSON")
     parser.add_argument("--worker", nargs=2, metavar=("CONFIG", "SCENE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
