@@ -181,10 +181,11 @@ def plot_heatmaps(model, samples: list, path: str) -> str:
             ax.set_xticks([])
             ax.set_yticks([])
             ax.set_title(f"{name} ({'front' if a == 0 else 'side'})", fontsize=9)
-        axes[row, 0].set_ylabel(title, fontsize=8)
-        figure.text(0.5, 1 - (row + 0.02) / rows, f"\u201c{sample['question']}\u201d", ha="center", fontsize=8,
-                    transform=figure.transFigure)
-    figure.tight_layout(rect=(0, 0, 1, 0.98))
+        import textwrap
+
+        question = "\n".join(textwrap.wrap(f"\u201c{sample['question']}\u201d", 32))
+        axes[row, 0].set_ylabel(f"{title}\n{question}", fontsize=8)
+    figure.tight_layout()
     _save_figure(figure, path)
     plt.close(figure)
     return path

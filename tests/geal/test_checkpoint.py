@@ -71,3 +71,32 @@ def test_weights_of_another_architecture_are_refused(tmp_path):
     other = torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.ReLU(), torch.nn.Linear(16, 1))
     with pytest.raises(ValueError, match="another configuration.*shape mismatch"):
         checkpoint.load_model_state(other, checkpoint.load_checkpoint(path), str(path))
+
+
+def test_load_for_inference_builds_the_trained_model_and_refuses_other_weights(tmp_path):
+    from geal.models import GEAL
+    from training_fixtures import tiny_run_config
+
+    run = tiny_run_config()
+    torch.manual_seed(0)
+    model = GEAL(run.model_config())
+    path = tmp_path / "best.pt"
+    checkpoint.save_checkpoint(path, model=model, run_config=run.to_dict(), stage=2, epoch=1,
+                               model_hash=run.model_hash())
+    loaded, loaded_config = checkpoint.load_for_inference(path)
+    assert not loaded.training
+    assert loaded_config.to_dict() == run.to_dict()
+    for key, value in model.state_dict().items():
+        assert torch.equal(loaded.state_dict()[key], value)
+
+    # weights that do not fit the configuration stored beside them (another configuration's model)
+    state = checkpoint.load_checkpoint(path)
+    state["config"]["model"]["ffn_dim"] = 32
+    torch.save(state, tmp_path / "mismatch.pt")
+    with pytest.raises(ValueError, match="--checkpoint: .* another configuration"):
+        checkpoint.load_for_inference(tmp_path / "mismatch.pt")
+    # a stored configuration this version rejects
+    state["config"]["model"]["no_such_field"] = 1
+    torch.save(state, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="holds a configuration this version of geal does not accept"):
+        checkpoint.load_for_inference(tmp_path / "foreign.pt")
