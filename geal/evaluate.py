@@ -347,7 +347,7 @@ def corruption_markdown(result: dict, title: Optional[str] = "Corruptions") -> s
     for kind, levels in result["per_level"].items():
         cells = [_fmt(levels[str(i)]["aiou"], True) if str(i) in levels else "" for i in range(1, 6)]
         lines.append(f"| {kind} | " + " | ".join(cells) + " |")
-    lines += ["", f"_Per type: {result['averaging']}._"]
+    lines += ["", f"_Averaging: {result['averaging']}._"]
     return "\n".join(lines) + "\n"
 
 
