@@ -25,6 +25,7 @@ import argparse
 import copy
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -94,6 +95,9 @@ def train_variant(run_config, variant: str, setting: str, out_dir: str, data_roo
         if done.get("config") == config.to_dict():
             log(f"reusing {best}")
             return best, done["seconds"]
+    if os.path.isdir(out_dir):
+        # An interrupted or differently configured run of this benchmark: start it again.
+        shutil.rmtree(out_dir)
     start = time.perf_counter()
     stages = (2,) if variant == "3d_only" else (1, 2)
     for stage in stages:
