@@ -280,7 +280,8 @@ def check_ablation_row(row: str, model) -> None:
 ABLATION_TRAINING = {
     "2d": "Any checkpoint with a trained 2D branch (stage 1, or a full stage-2 checkpoint, whose 2D branch "
           "stage 2 keeps frozen) gives this row.",
-    "3d": "Train it with `model: {use_2d: false}` in the config (stage 2 only: no 2D branch, no CAM).",
+    "3d": "Train it with `model: {use_2d: false, use_cam: false}` in the config (stage 2 only: no 2D branch, "
+          "no CAM; add use_gafm: false for the bare single-level baseline).",
     "2d3d_cam": "Train it with `model: {use_gafm: false}` (stages 1 and 2; CAM on, single-level features).",
     "full": "Train it with the default model flags (use_2d, use_cam and use_gafm all true).",
 }

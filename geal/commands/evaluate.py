@@ -13,7 +13,8 @@ inference path) with the checkpoint's own configuration, multi-level fusion incl
 --checkpoint):
   2d        2D only: the 2D branch's per-view scores mapped back to the points (top-K weighted sum);
             any checkpoint with a trained 2D branch (stage 1, or the full model's stage 2)
-  3d        3D only: trained with `model: {use_2d: false}` (stage 2 only)
+  3d        3D only: trained with `model: {use_2d: false, use_cam: false}` (stage 2 only;
+            add use_gafm: false for the bare single-level baseline)
   2d3d_cam  2D + 3D + CAM: trained with `model: {use_gafm: false}` (stages 1 and 2)
   full      full model with GAFM: default flags (use_2d, use_cam, use_gafm true)
 Example: geal eval --data geal-synth --split seen --ablation 2d=full/stage2/best.pt \\
