@@ -19,6 +19,39 @@ from ._validation import validate_rasterization_inputs
 ED_MIN_ALPHA = 1e-10  # expected depth divides by max(alpha, 1e-10)
 
 
+class _ExpectedDepth(torch.autograd.Function):
+    """Divides the last channel of a render by max(alpha, 1e-10), the other channels passing through.
+
+    Equal to ``cat([render[..., :-1], render[..., -1:] / alphas.clamp(min=1e-10)], -1)`` with the
+    same gradients, but with one copy each way: the slice-and-cat version makes autograd build two
+    zero-filled render-sized gradients and add them, which costs more than the rasterizer's
+    backward for wide feature renders.
+    """
+
+    @staticmethod
+    def forward(ctx, render: Tensor, alphas: Tensor) -> Tensor:  # [I, H, W, D'], [I, H, W, 1]
+        denom = torch.clamp(alphas, min=ED_MIN_ALPHA)
+        depth_sum = render[..., -1:].contiguous()
+        out = render.clone()
+        out[..., -1:] = depth_sum / denom
+        ctx.save_for_backward(depth_sum, alphas)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):  # grad [I, H, W, D']
+        depth_sum, alphas = ctx.saved_tensors
+        denom = torch.clamp(alphas, min=ED_MIN_ALPHA)
+        g_depth = grad[..., -1:]
+        g_render = g_alpha = None
+        if ctx.needs_input_grad[0]:
+            g_render = grad.clone(memory_format=torch.contiguous_format)
+            g_render[..., -1:] = g_depth / denom
+        if ctx.needs_input_grad[1]:
+            # d(x / denom)/d denom = -x / denom^2; the clamp passes the gradient where alpha >= 1e-10.
+            g_alpha = torch.where(alphas >= ED_MIN_ALPHA, -g_depth * depth_sum / (denom * denom), 0.0)
+        return g_render, g_alpha
+
+
 def rasterization(
     means: Tensor,  # [..., N, 3]
     quats: Optional[Tensor],  # [..., N, 4] (w, x, y, z)
@@ -116,8 +149,7 @@ def rasterization(
         m2d_i, con_i, feats, opa_s, bg, tile_offsets, flat_ids, width, height, tile_size, topk)
 
     if render_mode in ("ED", "RGB+ED"):
-        expected = render[..., -1:] / torch.clamp(alphas, min=ED_MIN_ALPHA)
-        render = torch.cat([render[..., :-1], expected], dim=-1)
+        render = _ExpectedDepth.apply(render, alphas)
 
     img = batch + (C, height, width)
     render = render.reshape(img + (render.shape[-1],))

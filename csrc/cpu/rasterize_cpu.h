@@ -93,21 +93,6 @@ struct TileList {
   }
 };
 
-// Evaluates Gaussian k of the list at pixel centre (px, py). Returns alpha (clamped) or 0 when
-// the Gaussian is skipped there (alpha < 1/255); also returns the offsets and exp(-sigma).
-template <typename T>
-inline T eval_alpha(const TileList<T>& g, int64_t k, T px, T py, T& dx, T& dy, T& gauss) {
-  dx = g.mx[k] - px;
-  dy = g.my[k] - py;
-  gauss = T(0);
-  const T sigma = T(0.5) * (g.qa[k] * dx * dx + g.qc[k] * dy * dy) + g.qb[k] * dx * dy;
-  if (sigma > g.thr[k]) return T(0);  // cheap reject: alpha < 1/255 for sure
-  gauss = std::exp(-sigma);
-  const T alpha = std::min(T(kAlphaMax), g.op[k] * gauss);
-  if (alpha < T(kAlphaMin)) return T(0);
-  return alpha;
-}
-
 // One contribution of Gaussian k (tile list position) to tile pixel p, recorded by the backward's
 // forward replay in blend order: trans is T_i (before this Gaussian), gauss = exp(-sigma).
 template <typename T>
@@ -121,6 +106,9 @@ struct Contribution {
 // Shared tile traversal: Gaussians front to back, each over the pixels of its box only; per-pixel
 // transmittance and a "done" flag implement the stop rule exactly as a per-pixel loop would.
 // on_hit(k, p, alpha, gauss, trans) is called for every blended (Gaussian, pixel) pair in order.
+// The per-Gaussian constants are held in locals: the uint8_t stores to done[] may alias anything,
+// so the compiler would otherwise reload them from the tile list for every pixel. The arithmetic
+// is shared by forward and backward, so they agree bit for bit.
 template <typename T, typename OnHit>
 inline void traverse_tile(const TileList<T>& g, int64_t x0, int64_t y0, int64_t tw, int64_t th, T* trans,
                           uint8_t* done, OnHit&& on_hit) {
@@ -128,27 +116,50 @@ inline void traverse_tile(const TileList<T>& g, int64_t x0, int64_t y0, int64_t 
   std::fill(trans, trans + npix, T(1));
   std::fill(done, done + npix, uint8_t(0));
   int64_t ndone = 0;
+  const T* __restrict gmx = g.mx.data();
+  const T* __restrict gmy = g.my.data();
+  const T* __restrict gqa = g.qa.data();
+  const T* __restrict gqb = g.qb.data();
+  const T* __restrict gqc = g.qc.data();
+  const T* __restrict gop = g.op.data();
+  const T* __restrict gthr = g.thr.data();
+  const int32_t* __restrict gbox = g.box.data();
   for (int64_t k = 0; k < g.size && ndone < npix; ++k) {
-    const int32_t* b = g.box.data() + k * 4;
-    for (int64_t ly = b[2]; ly <= b[3]; ++ly) {
+    const int32_t* b = gbox + k * 4;
+    const int64_t bx0 = b[0], bx1 = b[1], by0 = b[2], by1 = b[3];
+    const T mx = gmx[k], my = gmy[k], qa = gqa[k], qb = gqb[k], qc = gqc[k], op = gop[k], thr = gthr[k];
+    for (int64_t ly = by0; ly <= by1; ++ly) {
       const T py = T(y0 + ly) + T(0.5);
-      for (int64_t lx = b[0]; lx <= b[1]; ++lx) {
-        const int64_t p = ly * tw + lx;
+      const T dy = my - py;
+      const int64_t row = ly * tw;
+      for (int64_t lx = bx0; lx <= bx1; ++lx) {
+        const int64_t p = row + lx;
         if (done[p]) continue;
-        T dx, dy, gauss;
-        const T alpha = eval_alpha(g, k, T(x0 + lx) + T(0.5), py, dx, dy, gauss);
-        if (alpha == T(0)) continue;
-        const T next = trans[p] * (T(1) - alpha);
+        const T dx = mx - (T(x0 + lx) + T(0.5));
+        const T sigma = T(0.5) * (qa * dx * dx + qc * dy * dy) + qb * dx * dy;
+        if (sigma > thr) continue;  // cheap reject: alpha < 1/255 for sure
+        const T gauss = std::exp(-sigma);
+        const T alpha = std::min(T(kAlphaMax), op * gauss);
+        if (alpha < T(kAlphaMin)) continue;
+        const T tr = trans[p];
+        const T next = tr * (T(1) - alpha);
         if (next < T(kTransmittanceMin)) {
           done[p] = 1;
           ++ndone;
           continue;
         }
-        on_hit(k, p, alpha, gauss, trans[p]);
+        on_hit(k, p, alpha, gauss, tr);
         trans[p] = next;
       }
     }
   }
+}
+
+// Offsets of a tile's pixels in the [I, H, W] image grid, so the blend loops need no division.
+inline void tile_pixel_offsets(int64_t image, int64_t height, int64_t width, int64_t x0, int64_t y0, int64_t tw,
+                               int64_t th, int64_t* pix) {
+  for (int64_t ly = 0; ly < th; ++ly)
+    for (int64_t lx = 0; lx < tw; ++lx) pix[ly * tw + lx] = (image * height + y0 + ly) * width + x0 + lx;
 }
 
 // out[d] += w * c[d] for d < D (no aliasing, so it vectorises without run-time checks).
@@ -182,26 +193,32 @@ void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_
     std::vector<T> trans(ts * ts);
     std::vector<uint8_t> done(ts * ts);
     std::vector<int32_t> kcount(ts * ts);
+    std::vector<int64_t> pixoff(ts * ts);
+    // Tile-local [pixels, D] accumulator: contiguous and cache resident, unlike the image rows.
+    std::vector<T> acc(ts * ts * D);
     for (int64_t item = begin; item < end; ++item) {
       const int64_t image = item / tiles, t = item % tiles;
       const int64_t x0 = (t % tx) * ts, y0 = (t / tx) * ts;
       const int64_t tw = std::min(ts, a.width - x0), th = std::min(ts, a.height - y0);
+      const int64_t npix = tw * th;
       g.gather(a, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
-      auto pixel_index = [&](int64_t p) { return (image * a.height + y0 + p / tw) * a.width + x0 + p % tw; };
-      for (int64_t p = 0; p < tw * th; ++p) {
-        const int64_t pix = pixel_index(p);
-        std::fill(out_colors + pix * D, out_colors + (pix + 1) * D, T(0));
-        if (K > 0) {
+      tile_pixel_offsets(image, a.height, a.width, x0, y0, tw, th, pixoff.data());
+      std::fill(acc.begin(), acc.begin() + npix * D, T(0));
+      if (K > 0) {
+        for (int64_t p = 0; p < npix; ++p) {
+          const int64_t pix = pixoff[p];
           std::fill(topk_ids + pix * K, topk_ids + (pix + 1) * K, int32_t(-1));
           std::fill(topk_weights + pix * K, topk_weights + (pix + 1) * K, T(0));
         }
+        std::fill(kcount.begin(), kcount.end(), 0);
       }
-      std::fill(kcount.begin(), kcount.end(), 0);
+      T* accp = acc.data();
+      const T* colp = g.col.data();
       traverse_tile(g, x0, y0, tw, th, trans.data(), done.data(), [&](int64_t k, int64_t p, T alpha, T, T tr) {
-        const int64_t pix = pixel_index(p);
         const T w = alpha * tr;
-        axpy(out_colors + pix * D, g.col.data() + k * D, w, D);
+        axpy(accp + p * D, colp + k * D, w, D);
         if (K > 0) {
+          const int64_t pix = pixoff[p];
           T* kw = topk_weights + pix * K;
           int32_t* kid = topk_ids + pix * K;
           int32_t& cnt = kcount[p];
@@ -219,11 +236,14 @@ void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_
         }
       });
       const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
-      for (int64_t p = 0; p < tw * th; ++p) {
-        const int64_t pix = pixel_index(p);
+      for (int64_t p = 0; p < npix; ++p) {
+        const int64_t pix = pixoff[p];
+        T* out = out_colors + pix * D;
+        const T* src = accp + p * D;
         if (bg) {
-          T* out = out_colors + pix * D;
-          for (int64_t d = 0; d < D; ++d) out[d] += trans[p] * bg[d];
+          for (int64_t d = 0; d < D; ++d) out[d] = src[d] + trans[p] * bg[d];
+        } else {
+          std::copy(src, src + D, out);
         }
         out_alphas[pix] = T(1) - trans[p];
       }
@@ -256,15 +276,22 @@ void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v
     TileList<T> g;
     std::vector<T> trans(ts * ts), vcol(D);
     std::vector<uint8_t> done(ts * ts);
-    std::vector<double> suffix(ts * ts);
+    std::vector<double> suffix(ts * ts), cxs(ts * ts), cys(ts * ts);
+    std::vector<int64_t> pixoff(ts * ts);
     std::vector<Contribution<T>> log;
+    log.reserve(4096);
     for (int64_t item = begin; item < end; ++item) {
       const int64_t image = item / tiles, t = item % tiles;
       const int64_t x0 = (t % tx) * ts, y0 = (t / tx) * ts;
       const int64_t tw = std::min(ts, a.width - x0), th = std::min(ts, a.height - y0);
       const int64_t e0 = a.tile_offsets[item];
       g.gather(a, image, e0, a.range_end(item), x0, y0, tw, th);
-      auto pixel_index = [&](int64_t p) { return (image * a.height + y0 + p / tw) * a.width + x0 + p % tw; };
+      tile_pixel_offsets(image, a.height, a.width, x0, y0, tw, th, pixoff.data());
+      for (int64_t ly = 0; ly < th; ++ly)
+        for (int64_t lx = 0; lx < tw; ++lx) {
+          cxs[ly * tw + lx] = double(x0 + lx) + 0.5;
+          cys[ly * tw + lx] = double(y0 + ly) + 0.5;
+        }
       log.clear();
       traverse_tile(g, x0, y0, tw, th, trans.data(), done.data(), [&](int64_t k, int64_t p, T, T gauss, T tr) {
         log.push_back({int32_t(k), int32_t(p), gauss, tr});
@@ -274,7 +301,7 @@ void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v
       if (vbg) std::fill(vbg, vbg + D, T(0));
       // suffix_p = sum_{j > i} (g . c_j) w_j + T_final (g . bg) - g_alpha T_final
       for (int64_t p = 0; p < tw * th; ++p) {
-        const int64_t pix = pixel_index(p);
+        const int64_t pix = pixoff[p];
         const T* gout = v_out + pix * D;
         double g_bg = 0;
         if (bg) {
@@ -291,11 +318,14 @@ void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v
         std::fill(vcol.begin(), vcol.end(), T(0));
         double vo = 0, vmx = 0, vmy = 0, vqa = 0, vqb = 0, vqc = 0;
         const T* c = g.col.data() + k * D;
+        const T opk = g.op[k];
+        const double mxk = double(g.mx[k]), myk = double(g.my[k]);
+        const double qak = double(g.qa[k]), qbk = double(g.qb[k]), qck = double(g.qc[k]);
         for (; pos >= 0 && log[pos].k == k; --pos) {
           const Contribution<T>& h = log[pos];
-          const int64_t pix = pixel_index(h.p);
+          const int64_t pix = pixoff[h.p];
           const T* gout = v_out + pix * D;
-          const T raw = g.op[k] * h.gauss;
+          const T raw = opk * h.gauss;
           const T alpha = std::min(T(kAlphaMax), raw);
           const T w = alpha * h.trans;
           const T gc = dot_and_axpy(gout, c, vcol.data(), w, D);
@@ -304,10 +334,10 @@ void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v
           if (!(raw <= T(kAlphaMax))) continue;  // clamped: alpha does not depend on o or sigma
           vo += v_a * double(h.gauss);
           const double v_sigma = -v_a * double(raw);
-          const double dx = double(g.mx[k]) - (double(x0 + h.p % tw) + 0.5);
-          const double dy = double(g.my[k]) - (double(y0 + h.p / tw) + 0.5);
-          vmx += v_sigma * (double(g.qa[k]) * dx + double(g.qb[k]) * dy);
-          vmy += v_sigma * (double(g.qb[k]) * dx + double(g.qc[k]) * dy);
+          const double dx = mxk - cxs[h.p];
+          const double dy = myk - cys[h.p];
+          vmx += v_sigma * (qak * dx + qbk * dy);
+          vmy += v_sigma * (qbk * dx + qck * dy);
           vqa += v_sigma * 0.5 * dx * dx;
           vqb += v_sigma * dx * dy;
           vqc += v_sigma * 0.5 * dy * dy;
