@@ -18,11 +18,12 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from typing import Any
 
 import yaml
+
+from geal.atomic import atomic_write
 
 # Settings the datasets know (geal.data.open_dataset); kept here so that a config is validated
 # before any dataset is opened.
@@ -364,18 +365,8 @@ def load(path: str | os.PathLike) -> RunConfig:
 
 def save(config: RunConfig, path: str | os.PathLike) -> None:
     """Write ``config`` as YAML, atomically (temp file in the same folder, then os.replace)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".yaml", dir=folder)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as out:
-            yaml.safe_dump(config.to_dict(), out, sort_keys=False)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "w", encoding="utf-8") as out:
+        yaml.safe_dump(config.to_dict(), out, sort_keys=False)
 
 
 def shipped_config_path(name: str) -> str:

@@ -344,7 +344,7 @@ def write_suite(data, out, split: str = "test", setting: str = "seen", seed: int
     from tqdm import tqdm
 
     from geal.data import constants, datasets
-    from geal.data.fileio import atomic_write
+    from geal.atomic import atomic_write
 
     data, out = Path(data), Path(out)
     constants.check_split(split)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from geal import metrics as geal_metrics
-from geal.data.fileio import atomic_write
+from geal.atomic import atomic_write
 
 MODES = ("3d", "2d")  # which branch produces the per-point scores
 METRIC_NAMES = ("auc", "aiou", "sim", "mae")

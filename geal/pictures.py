@@ -11,12 +11,12 @@ and composited over a white page.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
+
+from geal.atomic import atomic_save
 
 GREY = 0.78  # colour of a score-0 point
 SCORE_CMAP = "YlOrRd"
@@ -49,19 +49,8 @@ def save_figure(fig, path) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"picture path must end in .png, got {path}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=fig.dpi)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a picture is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        atomic_save(path, lambda tmp: fig.savefig(tmp, format="png", dpi=fig.dpi))
     finally:
         plt.close(fig)
     return path

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 
 import numpy as np
+
+from geal.atomic import atomic_write
 
 MESH_SUFFIXES = (".obj", ".stl", ".off", ".glb", ".gltf")
 CLOUD_SUFFIXES = (".npy", ".npz", ".txt", ".xyz", ".pts", ".csv")
@@ -210,20 +211,9 @@ def _read_with_trimesh(path, suffix, num_samples, seed):
 
 
 def atomic_write_bytes(path, data: bytes) -> None:
-    """Writes ``data`` to ``path`` through a temporary file in the same folder and os.replace, so a
-    reader never sees a half-written file."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.remove(temporary)
-        raise
+    """Writes ``data`` to ``path`` atomically (geal.atomic), so a reader never sees a half-written file."""
+    with atomic_write(path, "wb") as stream:
+        stream.write(data)
 
 
 def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray) -> dict:

@@ -39,7 +39,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from geal.checkpoint import (atomic_torch_save, check_same_model, load_checkpoint, load_model_state,
+from geal.atomic import atomic_write
+from geal.checkpoint import (check_same_model, load_checkpoint, load_model_state,
                              save_checkpoint, set_rng_state, unwrap)
 from geal.config import RunConfig, StageConfig
 from geal.feature_cache import FeatureCache, dataset_identity
@@ -344,11 +345,8 @@ def _write_csv_atomic(path: str, fields, rows) -> None:
     writer.writeheader()
     for row in rows:
         writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in fields})
-    folder = os.path.dirname(os.path.abspath(path))
-    handle, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".csv", dir=folder)
-    with os.fdopen(handle, "w", encoding="utf-8", newline="") as out:
+    with atomic_write(path, "w", encoding="utf-8", newline="") as out:
         out.write(buffer.getvalue())
-    os.replace(tmp, path)
 
 
 def read_csv(path: str) -> list[dict]:

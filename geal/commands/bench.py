@@ -61,7 +61,7 @@ def run(args) -> int:
     import torch
 
     from geal import config as config_module
-    from geal.data.fileio import atomic_write
+    from geal.atomic import atomic_write
     from geal.pipeline_timing import point_ops_markdown, time_point_ops, time_stage2_steps, timing_markdown
 
     if args.batch_size < 1 or args.steps < 1:

@@ -100,7 +100,6 @@ def plot_loss_curves(stage_dirs: dict, path: str) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from geal.checkpoint import atomic_torch_save  # noqa: F401  (same atomic rule as the checkpoints)
     from geal.train import read_csv
 
     figure, axes = plt.subplots(1, 3, figsize=(15, 4))
@@ -132,20 +131,9 @@ def plot_loss_curves(stage_dirs: dict, path: str) -> str:
 
 def _save_figure(figure, path: str) -> None:
     """Save a matplotlib figure atomically (temp file + os.replace)."""
-    import os
-    import tempfile
+    from geal.atomic import atomic_save
 
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=folder)
-    os.close(handle)
-    try:
-        figure.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_save(path, lambda tmp: figure.savefig(tmp, dpi=110, format="png"))
 
 
 def plot_heatmaps(model, samples: list, path: str) -> str:
@@ -217,7 +205,7 @@ def run(args) -> int:
     from geal import config as config_module
     from geal.checkpoint import load_for_inference
     from geal.data import open_dataset
-    from geal.data.fileio import atomic_write
+    from geal.atomic import atomic_write
     from geal.evaluate import corruption_markdown, evaluate_model, results_markdown, write_results
     from geal.train import derived_seed, ensure_synth, seed_everything, stage_dir, train_stage
 

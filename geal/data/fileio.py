@@ -1,39 +1,5 @@
-"""Atomic file writing and the checks every reader applies to a point cloud."""
-import contextlib
-import os
-import tempfile
-from pathlib import Path
-
+"""The checks every reader applies to a point cloud."""
 import numpy as np
-
-
-@contextlib.contextmanager
-def atomic_write(path, mode: str = "w", durable: bool = False, **open_kwargs):
-    """Open a temporary file next to ``path``; on success it replaces ``path`` in one step.
-
-    A crash or kill halfway leaves either the old file or none, never a truncated one (readers would
-    otherwise fail later with confusing errors).
-
-    Args:
-        path: destination file; its folder is created if missing.
-        mode: "w" (text) or "wb" (binary).
-        durable: also fsync before the rename (survives power loss; costs milliseconds per file,
-            too slow for thousands of PIAD files).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode, **open_kwargs) as handle:
-            yield handle
-            if durable:
-                handle.flush()
-                os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp_name)
-        raise
 
 
 def check_cloud(points, where: str, min_points: int = 2) -> np.ndarray:

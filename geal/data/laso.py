@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from geal.data.constants import canonical_affordance, canonical_class, check_split, laso_affordance_spelling
-from geal.data.fileio import atomic_write, check_cloud, check_scores
+from geal.atomic import atomic_write
+from geal.data.fileio import check_cloud, check_scores
 
 
 def annotation_path(root, split: str) -> Path:

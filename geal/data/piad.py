@@ -33,7 +33,8 @@ import numpy as np
 
 from geal.data.constants import (PIAD_AFFORDANCES, PIAD_CLASS_NAMES, canonical_class, check_setting,
                                  check_split)
-from geal.data.fileio import atomic_write, check_cloud, check_scores
+from geal.atomic import atomic_write
+from geal.data.fileio import check_cloud, check_scores
 
 NUM_COLUMNS = 5 + len(PIAD_AFFORDANCES)
 SPLIT_WORDS = {"train": "Train", "val": "Val", "test": "Test"}

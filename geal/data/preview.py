@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geal.data.fileio import atomic_write
+from geal.atomic import atomic_write
 
 
 def pick_samples(dataset, count: int, seed: int = 0) -> list:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from geal.data.constants import (CLASS_PHRASES, NUM_QUESTIONS, canonical_affordance, canonical_class,
                                  laso_affordance_spelling)
-from geal.data.fileio import atomic_write
+from geal.atomic import atomic_write
 
 QUESTION_CSV = "Affordance-Question.csv"
 

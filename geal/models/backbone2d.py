@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-from typing import Sequence
 
 import torch
 from torch import Tensor, nn

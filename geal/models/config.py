@@ -6,7 +6,7 @@ centroids, a narrower FFN) exist for tests and the quickstart; `GEALConfig.small
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 

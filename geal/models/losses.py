@@ -1,7 +1,6 @@
 """Losses of GEAL (SPEC §4): focal BCE + soft Dice on soft targets, and the consistency MSE."""
 from __future__ import annotations
 
-import torch
 from torch import Tensor
 
 

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from geal.data.constants import (LASO_UNSEEN_PAIRS, PIAD_AFFORDANCES, PIAD_UNSEEN_CLASSES,
                                  POINTS_PER_OBJECT, SPLITS)
-from geal.data.fileio import atomic_write
+from geal.atomic import atomic_write
 from geal.data.laso import write_laso_split
 from geal.data.piad import SETTING_FOLDERS, piad_file_path, write_index_file, write_piad_file
 from geal.data.questions import QUESTION_CSV, template_questions, write_question_csv
