@@ -3,6 +3,7 @@
 #include "rasterize.h"
 
 #include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
 #include <torch/library.h>
 
 #include "checks.h"
@@ -140,7 +141,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize
   // Per-intersection buffers: each (image, tile) work item owns (and fully writes) its rows, so no two threads write
   // the same element; they are summed per Gaussian in a fixed order afterwards.
   at::Tensor e_means2d = at::empty({c.M, 2}, opts), e_conics = at::empty({c.M, 3}, opts);
-  at::Tensor e_colors = at::empty({c.M, c.D}, opts), e_opac = at::empty({c.M}, opts);
+  // One colour row per image: the tile pass can sum colour gradients in place (same bits). Its
+  // parallelism is per image, so it is used when there are enough images to share out.
+  const int64_t threads = at::get_num_threads();
+  const bool direct_colors = c.Jc == c.I && (threads == 1 || c.I >= 4 * threads);
+  at::Tensor e_colors = at::empty({direct_colors ? 0 : c.M, c.D}, opts), e_opac = at::empty({c.M}, opts);
   const bool has_bg = c.backgrounds.defined();
   at::Tensor e_bg = has_bg ? at::empty({c.I * tiles, c.D}, opts) : at::Tensor();
   at::Tensor v_means2d = at::zeros({c.I, c.N, 2}, opts), v_conics = at::zeros({c.I, c.N, 3}, opts);
@@ -150,7 +155,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize
     const auto a = make_args<scalar_t>(c, width, height, tile_size);
     cpu::EntryGrads<scalar_t> eg{e_means2d.data_ptr<scalar_t>(), e_conics.data_ptr<scalar_t>(),
                                  e_colors.data_ptr<scalar_t>(), e_opac.data_ptr<scalar_t>(),
-                                 has_bg ? e_bg.data_ptr<scalar_t>() : nullptr};
+                                 has_bg ? e_bg.data_ptr<scalar_t>() : nullptr,
+                                 direct_colors ? v_colors.data_ptr<scalar_t>() : nullptr};
     cpu::rasterize_backward_tiles(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(), eg, AtParallelFor{});
     cpu::rasterize_backward_reduce(a, eg, v_means2d.data_ptr<scalar_t>(), v_conics.data_ptr<scalar_t>(),
                                    v_colors.data_ptr<scalar_t>(), v_opac.data_ptr<scalar_t>(),

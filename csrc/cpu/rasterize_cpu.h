@@ -261,6 +261,12 @@ struct EntryGrads {
   T* v_colors;     // [M, D]
   T* v_opacities;  // [M]
   T* v_bg_tiles;   // [I * tiles, D] background gradient per tile (nullptr when no backgrounds)
+  // When set (only valid with one colour row per image, Jc == I): the tile pass adds the colour
+  // gradients straight into this zeroed [I, N, D] output instead of v_colors, running each image's
+  // tiles in order on one thread. Each Gaussian has at most one entry per tile, so the sum per
+  // Gaussian is formed in the same (tile) order as the reduction would form it: same bits, without
+  // the [M, D] buffer (the largest allocation of a wide feature backward) and its second pass.
+  T* direct_colors = nullptr;
 };
 
 // Backward tile pass. The forward is replayed exactly (same traversal, clamp, skip and stop rules,
@@ -272,7 +278,11 @@ template <typename T, typename ParallelFor>
 void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const EntryGrads<T>& eg,
                               ParallelFor&& pf) {
   const int64_t tx = a.tiles_x(), tiles = a.tiles(), ts = a.tile_size, D = a.D;
-  pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
+  const bool direct = eg.direct_colors != nullptr;
+  // Direct colour accumulation parallelises over whole images, the buffered path over tiles.
+  const int64_t units = direct ? a.I : a.I * tiles, per_unit = direct ? tiles : 1;
+  const int64_t grain = std::max<int64_t>(1, a.items_grain() / per_unit);
+  pf(units, grain, [&](int64_t begin, int64_t end) {
     TileList<T> g;
     std::vector<T> trans(ts * ts), vcol(D);
     std::vector<uint8_t> done(ts * ts);
@@ -280,7 +290,7 @@ void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v
     std::vector<int64_t> pixoff(ts * ts);
     std::vector<Contribution<T>> log;
     log.reserve(4096);
-    for (int64_t item = begin; item < end; ++item) {
+    for (int64_t item = begin * per_unit; item < end * per_unit; ++item) {
       const int64_t image = item / tiles, t = item % tiles;
       const int64_t x0 = (t % tx) * ts, y0 = (t / tx) * ts;
       const int64_t tw = std::min(ts, a.width - x0), th = std::min(ts, a.height - y0);
@@ -343,7 +353,14 @@ void rasterize_backward_tiles(const RasterArgs<T>& a, const T* v_out, const T* v
           vqc += v_sigma * 0.5 * dy * dy;
         }
         const int64_t e = e0 + k;
-        std::copy(vcol.begin(), vcol.end(), eg.v_colors + e * D);
+        if (direct) {
+          T* __restrict dst = eg.direct_colors + (image * a.N + g.id[k]) * D;
+          const T* __restrict src = vcol.data();
+#pragma omp simd
+          for (int64_t d = 0; d < D; ++d) dst[d] += src[d];
+        } else {
+          std::copy(vcol.begin(), vcol.end(), eg.v_colors + e * D);
+        }
         eg.v_opacities[e] = T(vo);
         eg.v_means2d[e * 2 + 0] = T(vmx);
         eg.v_means2d[e * 2 + 1] = T(vmy);
@@ -378,7 +395,7 @@ void rasterize_backward_reduce(const RasterArgs<T>& a, const EntryGrads<T>& eg, 
     }
   });
   const int64_t rc = a.I / a.Jc;
-  pf(a.Jc, a.rows_grain(a.Jc), [&](int64_t begin, int64_t end) {
+  if (!eg.direct_colors) pf(a.Jc, a.rows_grain(a.Jc), [&](int64_t begin, int64_t end) {
     for (int64_t j = begin; j < end; ++j)
       for (int64_t e = image_begin(j * rc); e < image_begin((j + 1) * rc); ++e) {
         T* dst = v_colors + (j * a.N + a.flat_ids[e]) * D;
