@@ -5,14 +5,7 @@ import torch
 from geal.models.backbone2d import Backbone2D, MobileNetV2, load_mobilenet_v2, mobilenet_v2_weights_path
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
-    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_wheel_weights_load_strictly_and_match_every_key():

@@ -6,14 +6,7 @@ from geal.models.decoder import DynamicKernelDecoder
 from geal.models.fusion import GAFM, GranularityGate, TextVisualAlignment
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
-    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _levels(B=2, M=10, D=16, seed=0):

@@ -5,14 +5,7 @@ import torch
 from geal.models import GEAL, GEALConfig, losses
 from geal.models.geal import PROMPT_2D
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
-    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 N = 128

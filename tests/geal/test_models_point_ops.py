@@ -6,14 +6,7 @@ from geal.models.point_ops import (ball_query, farthest_point_sample, gather_poi
                                    three_nn_weights)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
-    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _cloud(B=2, N=200, seed=0):

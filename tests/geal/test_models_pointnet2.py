@@ -7,14 +7,7 @@ from geal.models.point_ops import ball_query, gather_points
 from geal.models.pointnet2 import PointNet2MSG, SetAbstractionMSG
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """These tests use tiny tensors: one thread avoids OpenMP barrier stalls on a loaded machine
-    (measured 10x slower with 2 threads under load) and makes the timings predictable."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_default_configuration_is_spec():
