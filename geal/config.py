@@ -207,6 +207,16 @@ def _check_value(where: str, value: Any, default: Any, allow_none: bool) -> Any:
     return value
 
 
+def _reject_unknown_keys(name: str, raw: dict, known, valid_intro: str) -> None:
+    """A typo in a config key must not pass silently: name the unknown keys and list the valid ones."""
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise ValueError(
+            f"config section {name!r}: unknown key(s) {', '.join(map(repr, unknown))}; "
+            f"{valid_intro} {', '.join(sorted(known))}"
+        )
+
+
 def _section(cls, raw: Any, name: str, defaults=None):
     """Build dataclass ``cls`` from the mapping ``raw``; unknown keys and bad types raise."""
     base = defaults if defaults is not None else cls()
@@ -215,12 +225,7 @@ def _section(cls, raw: Any, name: str, defaults=None):
     if not isinstance(raw, dict):
         raise ValueError(f"config section {name!r}: expected a mapping of keys to values, got {raw!r}")
     known = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(raw) - set(known))
-    if unknown:
-        raise ValueError(
-            f"config section {name!r}: unknown key(s) {', '.join(map(repr, unknown))}; "
-            f"valid keys are {', '.join(sorted(known))}"
-        )
+    _reject_unknown_keys(name, raw, known, "valid keys are")
     values = {}
     for key, value in raw.items():
         default = getattr(base, key)
@@ -265,12 +270,7 @@ def _check_model_section(raw: Any) -> dict:
     except ImportError as error:  # the model package is part of geal; say what is missing
         raise ValueError(f"cannot validate the model section: geal.models failed to import ({error})") from error
     known = {f.name: f for f in dataclasses.fields(GEALConfig)}
-    unknown = sorted(set(raw) - set(known))
-    if unknown:
-        raise ValueError(
-            f"config section 'model': unknown key(s) {', '.join(map(repr, unknown))}; "
-            f"valid keys are the fields of geal.models.GEALConfig: {', '.join(sorted(known))}"
-        )
+    _reject_unknown_keys("model", raw, known, "valid keys are the fields of geal.models.GEALConfig:")
     moved = sorted(set(raw) & set(_TRAINING_FIELDS_OF_GEALCONFIG))
     if moved:
         raise ValueError(
