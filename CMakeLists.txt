@@ -4,7 +4,7 @@
 cmake_minimum_required(VERSION 3.18)
 project(geal_splat_kernels LANGUAGES CXX)
 
-set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo)
@@ -27,5 +27,18 @@ endif()
 enable_testing()
 add_executable(test_kernels tests/cpp/test_kernels.cpp)
 target_link_libraries(test_kernels PRIVATE geal_splat_core)
-target_compile_options(test_kernels PRIVATE -Wall -Wextra -fopenmp-simd)
+target_compile_options(test_kernels PRIVATE -Wall -Wextra -Wno-psabi -fopenmp-simd)
 add_test(NAME kernels COMMAND test_kernels)
+
+# The same tests built for this machine's vector unit, as setup.py builds the extension: with
+# -march=native the SIMD paths (AVX-512 compress-store compaction, reduce-add) replace the portable
+# ones, and both must pass.
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-march=native GEAL_SPLAT_HAS_MARCH_NATIVE)
+if(GEAL_SPLAT_HAS_MARCH_NATIVE)
+  add_executable(test_kernels_native tests/cpp/test_kernels.cpp)
+  target_link_libraries(test_kernels_native PRIVATE geal_splat_core)
+  # -Wno-maybe-uninitialized: GCC 12's own AVX-512 extract intrinsics (_mm512_extractf64x4_pd) trip it.
+  target_compile_options(test_kernels_native PRIVATE -Wall -Wextra -Wno-maybe-uninitialized -fopenmp-simd -march=native)
+  add_test(NAME kernels_native COMMAND test_kernels_native)
+endif()

@@ -42,7 +42,9 @@ extension = CppExtension(
     name="geal_splat._C",
     sources=sources,
     include_dirs=[os.path.join(HERE, "csrc")],
-    extra_compile_args={"cxx": ["-O3", "-std=c++20", "-fvisibility=hidden"] + omp_compile + simd_flags()},
+    # -fno-wrapv undoes the -fwrapv that Python's own CFLAGS put first: defined signed overflow blocks
+    # loop optimisations, and made the blend forward about 30% slower. Nothing here relies on it.
+    extra_compile_args={"cxx": ["-O3", "-std=c++20", "-fvisibility=hidden", "-fno-wrapv"] + omp_compile + simd_flags()},
     extra_link_args=omp_link,
 )
 

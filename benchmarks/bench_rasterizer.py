@@ -15,8 +15,8 @@ Method:
   ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` is stored too (it includes imports).
 - Timing: warm-up runs, then repeated runs (at least ``repeats``, until ``min_time`` seconds have
   passed), reporting the median (and min). "fwd" runs under ``torch.no_grad()``; "fwd+bwd" is the
-  forward, a random-cotangent loss over colours and alphas, and ``torch.autograd.grad`` to every
-  input (means, quats, scales, opacities, colours).
+  forward and ``torch.autograd.grad`` of (render, alphas) with fixed random cotangents (a
+  vector-Jacobian product) to every input (means, quats, scales, opacities, colours).
 - The dense oracle (geal_splat._torch_impl) is timed on the same work where its dense
   pixel × Gaussian evaluation fits the time budget; for the 8-object GEAL batch it runs on one
   (object, view) image and is scaled by the number of images (a dense evaluation costs
@@ -138,8 +138,9 @@ def _worker(cfg: dict, scene_path: str) -> dict:
                     render, alphas, meta = fn(**leaves, **fixed)
             else:
                 render, alphas, meta = fn(**leaves, **fixed)
-                loss = (render * cot_render).sum() + (alphas * cot_alpha).sum()
-                torch.autograd.grad(loss, list(leaves.values()))
+                # The backward of the op itself: a vector-Jacobian product with fixed random
+                # cotangents (no loss op, whose two render-sized elementwise passes would be timed too).
+                torch.autograd.grad([render, alphas], list(leaves.values()), grad_outputs=[cot_render, cot_alpha])
             if not stats:
                 stats["mean_alpha"] = float(alphas.detach().mean())
                 stats["render_shape"] = list(render.shape)
@@ -171,17 +172,19 @@ def _breakdown(cfg: dict, scene: dict, torch) -> dict:
     m2d, con, dep, rad = means2d.reshape(I, N, 2), conics.reshape(I, N, 3), depths.reshape(I, N), radii.reshape(I, N)
     isect = lambda: ops.intersect_tiles(m2d, con, opac, dep, rad, W, H, ts)  # noqa: E731
     tile_offsets, flat_ids = isect()
-    if cfg["render_mode"] == "RGB":
-        feats = colors
-    else:  # colours then depth, one more channel (what rendering.py does for "RGB+D"/"RGB+ED")
-        feats = torch.cat([colors.unsqueeze(1).expand(S, C, N, D).reshape(I, N, D), dep.unsqueeze(-1)], dim=-1)
-    blend = lambda: ops.rasterize_to_pixels(m2d, con, feats, opac, None, tile_offsets, flat_ids, W, H, ts, 0)  # noqa: E731
+    # What rendering.py passes: colours shared by a scene's cameras, depth as the kernel's own channel.
+    mode = cfg["render_mode"]
+    feats = None if mode in ("D", "ED") else colors
+    dep_channel = None if mode == "RGB" else dep
+    expected = mode in ("ED", "RGB+ED")
+    blend = lambda: ops.rasterize_to_pixels(m2d, con, feats, opac, dep_channel, None, tile_offsets, flat_ids,  # noqa: E731
+                                            W, H, ts, 0, expected)
     render, alphas, _, _ = blend()
     gen = torch.Generator().manual_seed(0)
     v_render, v_alpha = torch.randn(render.shape, generator=gen), torch.randn(alphas.shape, generator=gen)
     blend_bwd = lambda: ops.rasterize_to_pixels_backward(  # noqa: E731
-        m2d, con, feats, opac, None, tile_offsets, flat_ids, W, H, ts, v_render, v_alpha)
-    g_m2d, g_con, _, _, _ = blend_bwd()
+        m2d, con, feats, opac, dep_channel, None, tile_offsets, flat_ids, W, H, ts, expected, v_render, v_alpha)
+    g_m2d, g_con, _, _, _, _ = blend_bwd()
     g_dep = torch.randn(S, C, N, generator=gen)
     proj_bwd = lambda: ops.projection_ewa_backward(  # noqa: E731
         means, quats, scales, None, viewmats, Ks, *settings, g_m2d.reshape(S, C, N, 2), g_con.reshape(S, C, N, 3), g_dep)
@@ -191,7 +194,7 @@ def _breakdown(cfg: dict, scene: dict, torch) -> dict:
         parts[name] = _timed(fn, cfg["warmup"], cfg["repeats"], cfg["min_time"])
     pairs = int(flat_ids.numel()) * ts * ts  # every pixel of a tile against its whole list (upper bound)
     return {"parts": parts, "n_intersections": int(flat_ids.numel()), "pair_upper_bound": pairs,
-            "blend_channels": int(feats.shape[-1]), "n_images": I}
+            "blend_channels": int(render.shape[-1]), "n_images": I}
 
 
 # ----------------------------------------------------------------------------------- scenes

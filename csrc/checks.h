@@ -3,8 +3,12 @@
 #pragma once
 
 #include <ATen/ATen.h>
+#include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 
+#include <atomic>
+#include <cmath>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -20,9 +24,28 @@ inline void check_shape(const at::Tensor& t, const char* name, const std::vector
   TORCH_CHECK(t.sizes().vec() == shape, name, " must have shape ", at::IntArrayRef(shape), ", got ", t.sizes());
 }
 
+template <typename T>
+inline bool any_non_finite(const T* p, int64_t begin, int64_t end) {
+  const T big = std::numeric_limits<T>::max();
+  int found = 0;
+#pragma omp simd reduction(| : found)
+  for (int64_t i = begin; i < end; ++i) found |= !(std::abs(p[i]) <= big);  // NaN compares false
+  return found != 0;
+}
+
+// One pass over the raw values (at::isfinite(t).all() allocates a mask and costs several ops,
+// which is most of the time of a small render).
 inline void check_finite(const at::Tensor& t, const char* name) {
   if (t.numel() == 0) return;
-  TORCH_CHECK(at::isfinite(t).all().item<bool>(), name, " contains NaN or Inf");
+  const at::Tensor c = t.contiguous();
+  std::atomic<bool> bad{false};
+  AT_DISPATCH_FLOATING_TYPES(c.scalar_type(), "check_finite", [&] {
+    const scalar_t* p = c.data_ptr<scalar_t>();
+    at::parallel_for(0, c.numel(), int64_t(1) << 18, [&](int64_t b, int64_t e) {
+      if (any_non_finite(p, b, e)) bad = true;
+    });
+  });
+  TORCH_CHECK(!bad, name, " contains NaN or Inf");
 }
 
 // The parallel loop handed to the torch-free kernels: at::parallel_for honours torch.set_num_threads.

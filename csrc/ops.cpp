@@ -20,16 +20,18 @@ TORCH_LIBRARY(geal_splat, m) {
   m.def(
       "intersect_tiles(Tensor means2d, Tensor conics, Tensor opacities, Tensor depths, Tensor radii, int width, "
       "int height, int tile_size) -> (Tensor tile_offsets, Tensor flat_ids)");
-  // Front-to-back compositing of any number of channels. Shapes: see csrc/rasterize.h.
+  // Front-to-back compositing of any number of channels and an optional depth channel. Shapes:
+  // see csrc/rasterize.h.
   m.def(
-      "rasterize_to_pixels(Tensor means2d, Tensor conics, Tensor colors, Tensor opacities, Tensor? backgrounds, "
-      "Tensor tile_offsets, Tensor flat_ids, int width, int height, int tile_size, int topk) "
-      "-> (Tensor render_colors, Tensor render_alphas, Tensor topk_ids, Tensor topk_weights)");
+      "rasterize_to_pixels(Tensor means2d, Tensor conics, Tensor? colors, Tensor opacities, Tensor? depths, "
+      "Tensor? backgrounds, Tensor tile_offsets, Tensor flat_ids, int width, int height, int tile_size, int topk, "
+      "bool expected_depth) -> (Tensor render_colors, Tensor render_alphas, Tensor topk_ids, Tensor topk_weights)");
   m.def(
-      "rasterize_to_pixels_backward(Tensor means2d, Tensor conics, Tensor colors, Tensor opacities, "
-      "Tensor? backgrounds, Tensor tile_offsets, Tensor flat_ids, int width, int height, int tile_size, "
-      "Tensor v_render_colors, Tensor v_render_alphas) "
-      "-> (Tensor v_means2d, Tensor v_conics, Tensor v_colors, Tensor v_opacities, Tensor v_backgrounds)");
+      "rasterize_to_pixels_backward(Tensor means2d, Tensor conics, Tensor? colors, Tensor opacities, "
+      "Tensor? depths, Tensor? backgrounds, Tensor tile_offsets, Tensor flat_ids, int width, int height, "
+      "int tile_size, bool expected_depth, Tensor v_render_colors, Tensor v_render_alphas) "
+      "-> (Tensor v_means2d, Tensor v_conics, Tensor v_colors, Tensor v_opacities, Tensor v_depths, "
+      "Tensor v_backgrounds)");
 }
 
 namespace geal_splat {

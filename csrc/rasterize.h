@@ -1,4 +1,5 @@
-// Rasterize-to-pixels op (front-to-back compositing of any number of channels): declarations.
+// Rasterize-to-pixels op (front-to-back compositing of any number of channels, optionally with a
+// depth channel): declarations.
 #pragma once
 
 #include <ATen/ATen.h>
@@ -10,26 +11,29 @@ namespace geal_splat {
 
 // Composites I images of height x width.
 //   means2d [I, N, 2], conics [I, N, 3]  projected Gaussians (image i = s * C + c)
-//   colors  [Jc, N, D]  any D >= 1; I % Jc == 0, image i uses row i / (I / Jc)
+//   colors  [Jc, N, D]  optional, any D >= 1; I % Jc == 0, image i uses row i / (I / Jc)
 //   opacities [Jo, N]   I % Jo == 0, image i uses row i / (I / Jo)
-//   backgrounds [I, D]  optional, added as T_final * background
+//   depths  [I, N]      optional: appends a depth channel sum_i z_i alpha_i T_i (background 0),
+//                       divided by max(alpha, 1e-10) when expected_depth; colors or depths required
+//   backgrounds [I, D]  optional (needs colors), added as T_final * background
 //   tile_offsets int64 [I, tiles_y, tiles_x], flat_ids int32 [M]: from intersect_tiles
 //   topk: number of largest contributors alpha_i T_i to report per pixel (0: none)
-// Returns render_colors [I, H, W, D], render_alphas [I, H, W, 1] (1 - T_final),
-// topk_ids int32 [I, H, W, K] (Gaussian index n, -1 where empty) and topk_weights [I, H, W, K]
-// (decreasing, ties keep the front-most, 0 where empty); K = topk.
+// Returns render_colors [I, H, W, D'] (D' = D + 1 with depths, D without), render_alphas
+// [I, H, W, 1] (1 - T_final), topk_ids int32 [I, H, W, K] (Gaussian index n, -1 where empty) and
+// topk_weights [I, H, W, K] (decreasing, ties keep the front-most, 0 where empty); K = topk.
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels(
-    const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& colors, const at::Tensor& opacities,
-    const c10::optional<at::Tensor>& backgrounds, const at::Tensor& tile_offsets, const at::Tensor& flat_ids,
-    int64_t width, int64_t height, int64_t tile_size, int64_t topk);
+    const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
+    const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
+    const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
+    int64_t topk, bool expected_depth);
 
-// Backward for cotangents v_render_colors [I, H, W, D] and v_render_alphas [I, H, W, 1].
-// Returns v_means2d [I,N,2], v_conics [I,N,3], v_colors [Jc,N,D], v_opacities [Jo,N] and
-// v_backgrounds [I,D] ([0] when no backgrounds were given).
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels_backward(
-    const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& colors, const at::Tensor& opacities,
-    const c10::optional<at::Tensor>& backgrounds, const at::Tensor& tile_offsets, const at::Tensor& flat_ids,
-    int64_t width, int64_t height, int64_t tile_size, const at::Tensor& v_render_colors,
-    const at::Tensor& v_render_alphas);
+// Backward for cotangents v_render_colors [I, H, W, D'] and v_render_alphas [I, H, W, 1].
+// Returns v_means2d [I,N,2], v_conics [I,N,3], v_colors [Jc,N,D] ([0] without colors),
+// v_opacities [Jo,N], v_depths [I,N] ([0] without depths) and v_backgrounds [I,D] ([0] without).
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels_backward(
+    const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
+    const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
+    const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
+    bool expected_depth, const at::Tensor& v_render_colors, const at::Tensor& v_render_alphas);
 
 }  // namespace geal_splat

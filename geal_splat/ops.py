@@ -64,9 +64,10 @@ def _intersect_fake(means2d, conics, opacities, depths, radii, width, height, ti
 
 
 @torch.library.register_fake("geal_splat::rasterize_to_pixels")
-def _rasterize_fake(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height,
-                    tile_size, topk):
-    I, D = means2d.shape[0], colors.shape[-1]
+def _rasterize_fake(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height,
+                    tile_size, topk, expected_depth):
+    I = means2d.shape[0]
+    D = (colors.shape[-1] if colors is not None else 0) + (1 if depths is not None else 0)
     return (
         means2d.new_empty((I, height, width, D)),
         means2d.new_empty((I, height, width, 1)),
@@ -76,15 +77,12 @@ def _rasterize_fake(means2d, conics, colors, opacities, backgrounds, tile_offset
 
 
 @torch.library.register_fake("geal_splat::rasterize_to_pixels_backward")
-def _rasterize_backward_fake(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width,
-                             height, tile_size, v_render_colors, v_render_alphas):
-    return (
-        torch.empty_like(means2d),
-        torch.empty_like(conics),
-        torch.empty_like(colors),
-        torch.empty_like(opacities),
-        torch.empty_like(backgrounds) if backgrounds is not None else means2d.new_empty((0,)),
-    )
+def _rasterize_backward_fake(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width,
+                             height, tile_size, expected_depth, v_render_colors, v_render_alphas):
+    def like(x):  # the kernel returns a fresh [0] tensor for each absent input
+        return torch.empty_like(x) if x is not None else means2d.new_empty((0,))
+
+    return (like(means2d), like(conics), like(colors), like(opacities), like(depths), like(backgrounds))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -120,25 +118,27 @@ torch.library.register_autograd(
 
 
 def _rasterize_setup_context(ctx, inputs, output):
-    means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size, topk = inputs
-    ctx.save_for_backward(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids)
-    ctx.settings = (width, height, tile_size)
+    (means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height, tile_size, topk,
+     expected_depth) = inputs
+    ctx.save_for_backward(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids)
+    ctx.settings = (width, height, tile_size, expected_depth)
 
 
 def _rasterize_backward(ctx, v_colors, v_alphas, v_topk_ids, v_topk_weights):
-    means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids = ctx.saved_tensors
-    width, height, tile_size = ctx.settings
-    I, D = means2d.shape[0], colors.shape[-1]
+    means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids = ctx.saved_tensors
+    width, height, tile_size, expected_depth = ctx.settings
+    I = means2d.shape[0]
+    D = (colors.shape[-1] if colors is not None else 0) + (1 if depths is not None else 0)
     if v_colors is None:
         v_colors = means2d.new_zeros((I, height, width, D))
     if v_alphas is None:
         v_alphas = means2d.new_zeros((I, height, width, 1))
-    g_means2d, g_conics, g_colors, g_opacities, g_backgrounds = _ops.rasterize_to_pixels_backward(
-        means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
-        v_colors, v_alphas)
-    if backgrounds is None:
-        g_backgrounds = None
-    return g_means2d, g_conics, g_colors, g_opacities, g_backgrounds, None, None, None, None, None, None
+    g_means2d, g_conics, g_colors, g_opacities, g_depths, g_backgrounds = _ops.rasterize_to_pixels_backward(
+        means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
+        expected_depth, v_colors, v_alphas)
+    return (g_means2d, g_conics, g_colors if colors is not None else None, g_opacities,
+            g_depths if depths is not None else None, g_backgrounds if backgrounds is not None else None,
+            None, None, None, None, None, None, None)
 
 
 torch.library.register_autograd(
@@ -212,7 +212,7 @@ def intersect_tiles(
 def rasterize_to_pixels(
     means2d: Tensor,  # [I, N, 2]
     conics: Tensor,  # [I, N, 3]
-    colors: Tensor,  # [J, N, D], J divides I
+    colors: Optional[Tensor],  # [J, N, D], J divides I
     opacities: Tensor,  # [J', N], J' divides I
     backgrounds: Optional[Tensor],  # [I, D]
     tile_offsets: Tensor,  # [I, tiles_y, tiles_x] int64
@@ -221,22 +221,28 @@ def rasterize_to_pixels(
     height: int,
     tile_size: int = 16,
     topk: int = 0,
+    depths: Optional[Tensor] = None,  # [I, N]
+    expected_depth: bool = False,
 ) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Front-to-back compositing of any number of channels; differentiable except the top-K outputs.
+    """Front-to-back compositing of any number of channels (and a depth channel); differentiable
+    except the top-K outputs.
 
     Args:
         means2d, conics: projected Gaussians.
-        colors: channels to blend; image i reads row i // (I // J).
+        colors: channels to blend; image i reads row i // (I // J). May be None when depths is given.
         opacities: image i reads row i // (I // J').
-        backgrounds: optional colour behind the Gaussians, one per image.
+        backgrounds: optional colour behind the Gaussians, one per image (colour channels only).
         tile_offsets, flat_ids: from :func:`intersect_tiles` with the same width, height, tile_size.
         width, height: image size.
         tile_size: 8, 16 or 32.
         topk: number of largest contributors αᵢTᵢ to return per pixel.
+        depths: per-image camera depths; when given, the render gets one more channel, Σ zᵢαᵢTᵢ
+            (background 0), divided by max(alpha, 1e-10) when ``expected_depth``. Differentiable.
+        expected_depth: see ``depths``.
 
     Returns:
-        render_colors [I, H, W, D], render_alphas [I, H, W, 1], topk_ids int32 [I, H, W, K]
+        render_colors [I, H, W, D(+1)], render_alphas [I, H, W, 1], topk_ids int32 [I, H, W, K]
         (-1 where empty) and topk_weights [I, H, W, K] (decreasing; not differentiable).
     """
-    return _ops.rasterize_to_pixels(means2d, conics, colors, opacities, backgrounds, tile_offsets, flat_ids,
-                                    int(width), int(height), int(tile_size), int(topk))
+    return _ops.rasterize_to_pixels(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
+                                    int(width), int(height), int(tile_size), int(topk), bool(expected_depth))

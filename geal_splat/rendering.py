@@ -2,8 +2,8 @@
 
 Pipeline: EWA projection (C++ op, differentiable) -> tile intersection (C++ op, integer
 bookkeeping) -> front-to-back compositing of any number of channels (C++ op, differentiable).
-Depth modes append the camera-space depth tz as one more channel, so the depth's gradient reaches
-the means through the projection.
+Depth modes composite the camera-space depth tz as one more channel inside the kernel (expected
+depth divided there too), so the depth's gradient reaches the means through the projection.
 """
 from __future__ import annotations
 
@@ -16,40 +16,7 @@ from torch import Tensor
 from . import ops
 from ._validation import validate_rasterization_inputs
 
-ED_MIN_ALPHA = 1e-10  # expected depth divides by max(alpha, 1e-10)
-
-
-class _ExpectedDepth(torch.autograd.Function):
-    """Divides the last channel of a render by max(alpha, 1e-10), the other channels passing through.
-
-    Equal to ``cat([render[..., :-1], render[..., -1:] / alphas.clamp(min=1e-10)], -1)`` with the
-    same gradients, but with one copy each way: the slice-and-cat version makes autograd build two
-    zero-filled render-sized gradients and add them, which costs more than the rasterizer's
-    backward for wide feature renders.
-    """
-
-    @staticmethod
-    def forward(ctx, render: Tensor, alphas: Tensor) -> Tensor:  # [I, H, W, D'], [I, H, W, 1]
-        denom = torch.clamp(alphas, min=ED_MIN_ALPHA)
-        depth_sum = render[..., -1:].contiguous()
-        out = render.clone()
-        out[..., -1:] = depth_sum / denom
-        ctx.save_for_backward(depth_sum, alphas)
-        return out
-
-    @staticmethod
-    def backward(ctx, grad: Tensor):  # grad [I, H, W, D']
-        depth_sum, alphas = ctx.saved_tensors
-        denom = torch.clamp(alphas, min=ED_MIN_ALPHA)
-        g_depth = grad[..., -1:]
-        g_render = g_alpha = None
-        if ctx.needs_input_grad[0]:
-            g_render = grad.clone(memory_format=torch.contiguous_format)
-            g_render[..., -1:] = g_depth / denom
-        if ctx.needs_input_grad[1]:
-            # d(x / denom)/d denom = -x / denom^2; the clamp passes the gradient where alpha >= 1e-10.
-            g_alpha = torch.where(alphas >= ED_MIN_ALPHA, -g_depth * depth_sum / (denom * denom), 0.0)
-        return g_render, g_alpha
+ED_MIN_ALPHA = 1e-10  # expected depth divides by max(alpha, 1e-10) (inside the C++ kernel)
 
 
 def rasterization(
@@ -127,29 +94,19 @@ def rasterization(
     dep_i = depths.reshape(I, N)
     opa_s = opacities.reshape(S, N)
 
-    if v["per_camera_colors"]:
-        col = colors.reshape(I, N, D)
-    else:
-        col = colors.reshape(S, N, D)
+    # Colours stay shared by the C cameras of a scene ([S, N, D]) unless given per camera; the depth
+    # channel is composited by the kernel itself (no per-camera copy of the colours, no ED pass).
+    col = colors.reshape(I if v["per_camera_colors"] else S, N, D)
     bg = None if backgrounds is None else backgrounds.reshape(I, D)
     if render_mode in ("D", "ED"):
-        feats, bg = dep_i.unsqueeze(-1), None
-    elif render_mode == "RGB":
-        feats = col
-    else:
-        if not v["per_camera_colors"]:
-            col = col.unsqueeze(1).expand(S, C, N, D).reshape(I, N, D)
-        feats = torch.cat([col, dep_i.unsqueeze(-1)], dim=-1)
-        if bg is not None:
-            bg = torch.cat([bg, bg.new_zeros(I, 1)], dim=-1)
+        col, bg = None, None
+    depth_channel = dep_i if render_mode != "RGB" else None
 
     tile_offsets, flat_ids = ops.intersect_tiles(m2d_i, con_i, opa_s, dep_i, radii.reshape(I, N), width, height,
                                                  tile_size)
     render, alphas, topk_ids, topk_weights = ops.rasterize_to_pixels(
-        m2d_i, con_i, feats, opa_s, bg, tile_offsets, flat_ids, width, height, tile_size, topk)
-
-    if render_mode in ("ED", "RGB+ED"):
-        render = _ExpectedDepth.apply(render, alphas)
+        m2d_i, con_i, col, opa_s, bg, tile_offsets, flat_ids, width, height, tile_size, topk,
+        depths=depth_channel, expected_depth=render_mode in ("ED", "RGB+ED"))
 
     img = batch + (C, height, width)
     render = render.reshape(img + (render.shape[-1],))

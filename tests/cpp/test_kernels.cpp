@@ -13,11 +13,13 @@
 #include <cstdio>
 #include <cstdlib>
 #include <functional>
+#include <limits>
 #include <random>
 #include <thread>
 #include <vector>
 
 #include "cpu/constants.h"
+#include "cpu/fast_exp.h"
 #include "cpu/intersect_cpu.h"
 #include "cpu/projection_cpu.h"
 #include "cpu/rasterize_cpu.h"
@@ -307,15 +309,13 @@ double loss_and_grads(const Scene3D& s, const std::vector<double>& wc, const std
   for (int64_t i = 0; i < P * s.D; ++i) loss += out[i] * wc[i];
   for (int64_t i = 0; i < P; ++i) loss += alpha[i] * wa[i];
   if (!g_means) return loss;
-  const int64_t M = int64_t(b.ids.size()), tiles = int64_t(b.offsets.size()) / s.C;
-  std::vector<double> e_m(M * 2), e_c(M * 3), e_col(M * s.D), e_o(M);
-  EntryGrads<double> eg{e_m.data(), e_c.data(), e_col.data(), e_o.data(), nullptr};
-  (void)tiles;
-  rasterize_backward_tiles(ra, wc.data(), wa.data(), eg, SerialFor{});
-  std::vector<double> v_m2(CN * 2), v_con(CN * 3), v_dep(CN, 0.0);
+  std::vector<double> v_m2(CN * 2, 0.0), v_con(CN * 3, 0.0), v_dep(CN, 0.0);
   g_colors->assign(s.N * s.D, 0.0);
   g_opac->assign(s.N, 0.0);
-  rasterize_backward_reduce(ra, eg, v_m2.data(), v_con.data(), g_colors->data(), g_opac->data(), static_cast<double*>(nullptr), SerialFor{});
+  RasterGrads<double> grads;
+  grads.v_means2d = v_m2.data(); grads.v_conics = v_con.data();
+  grads.v_colors = g_colors->data(); grads.v_opacities = g_opac->data();
+  rasterize_backward(ra, wc.data(), wa.data(), grads, 1, SerialFor{});
   g_means->assign(s.N * 3, 0.0); g_quats->assign(s.N * 4, 0.0); g_scales->assign(s.N * 3, 0.0);
   projection_backward(pa, v_m2.data(), v_con.data(), v_dep.data(), g_means->data(), g_quats->data(),
                       g_scales->data(), static_cast<double*>(nullptr), SerialFor{});
@@ -389,30 +389,62 @@ void test_thread_independence() {
   // Backward with threads.
   const Binned b = bin(s, SerialFor{});
   const auto a = raster_args(s, b);
-  const int64_t P = s.H * s.W, M = int64_t(b.ids.size()), tiles = int64_t(b.offsets.size());
+  const int64_t P = s.H * s.W;
   std::vector<double> g(P * s.D), ga(P);
   std::mt19937 rng(1);
   std::uniform_real_distribution<double> U(-1, 1);
   for (auto& x : g) x = U(rng);
   for (auto& x : ga) x = U(rng);
-  auto run = [&](auto pf) {
-    std::vector<double> e_m(M * 2), e_c(M * 3), e_col(M * s.D), e_o(M), e_bg(tiles * s.D);
-    EntryGrads<double> eg{e_m.data(), e_c.data(), e_col.data(), e_o.data(), e_bg.data()};
-    rasterize_backward_tiles(a, g.data(), ga.data(), eg, pf);
+  // threads = 1 sums in place (direct), threads > 1 with one image goes through the
+  // per-intersection buffers: both must give the same bits.
+  auto run = [&](auto pf, int64_t threads, bool want_bg) {
     std::vector<double> out(s.N * 2 + s.N * 3 + s.N * s.D + s.N + s.D, 0.0);
     double* p = out.data();
-    rasterize_backward_reduce(a, eg, p, p + s.N * 2, p + s.N * 5, p + s.N * (5 + s.D), p + s.N * (6 + s.D), pf);
+    RasterGrads<double> grads;
+    grads.v_means2d = p; grads.v_conics = p + s.N * 2; grads.v_colors = p + s.N * 5;
+    grads.v_opacities = p + s.N * (5 + s.D); grads.v_backgrounds = want_bg ? p + s.N * (6 + s.D) : nullptr;
+    rasterize_backward(a, g.data(), ga.data(), grads, threads, pf);
     return out;
   };
-  const auto b1 = run(SerialFor{});
-  const auto b2 = run(ThreadsFor{2});
-  EXPECT(b1 == b2, "backward differs between thread counts");
+  for (bool want_bg : {true, false}) {
+    const auto b1 = run(SerialFor{}, 1, want_bg);
+    const auto b2 = run(ThreadsFor{2}, 2, want_bg);
+    const auto b3 = run(ThreadsFor{3}, 3, want_bg);
+    EXPECT(b1 == b2 && b1 == b3, "backward differs between thread counts / direct and buffered sums");
+  }
+  const auto b1 = run(SerialFor{}, 1, true);
   double norm = 0;
   for (double x : b1) norm += std::abs(x);
   EXPECT(norm > 1e-3, "backward is all zero");
 }
 
+// fast_exp against std::exp: within 2 ulp over the blend's range and well beyond, and defined
+// (finite, positive) for inputs far outside it and for NaN.
+template <typename T, int W>
+void test_fast_exp_accuracy() {
+  using L = Lanes<T, W>;
+  double worst = 0;
+  for (int64_t i = 0; i <= 400000; ++i) {
+    const T x0 = T(-80.0 + 100.0 * double(i) / 400000.0);
+    T xs[W];
+    for (int j = 0; j < W; ++j) xs[j] = std::nextafter(x0, T(j % 2 ? 1 : -1));
+    const auto y = fast_exp<T, W>(L::load(xs));
+    for (int j = 0; j < W; ++j) {
+      const double ref = std::exp(double(xs[j]));
+      const double ulp = double(std::nextafter(T(ref), T(1e300)) - T(ref));
+      worst = std::max(worst, std::abs(double(y[j]) - ref) / ulp);
+    }
+  }
+  EXPECT(worst <= 2.0, "fast_exp<%s> is %.2f ulp from std::exp", sizeof(T) == 4 ? "float" : "double", worst);
+  T odd[W];
+  for (int j = 0; j < W; ++j) odd[j] = j % 3 == 0 ? T(-1e30) : (j % 3 == 1 ? T(1e30) : std::numeric_limits<T>::quiet_NaN());
+  const auto y = fast_exp<T, W>(L::load(odd));
+  for (int j = 0; j < W; ++j) EXPECT(std::isfinite(double(y[j])) && y[j] > T(0), "fast_exp of an extreme input is not finite");
+}
+
 int main() {
+  test_fast_exp_accuracy<float, 16>();
+  test_fast_exp_accuracy<double, 8>();
   test_single_gaussian_closed_form();
   for (int64_t tile : {8, 16, 32})
     for (int64_t D : {1, 3, 64, 129}) test_dense_agreement_and_topk(tile, D);

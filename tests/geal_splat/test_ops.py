@@ -48,19 +48,24 @@ def test_opcheck_intersect_tiles():
                           test_utils=("test_schema", "test_faketensor"))
 
 
-@pytest.mark.parametrize("with_bg,topk", [(False, 0), (True, 3)])
-def test_opcheck_rasterize(with_bg, topk):
+@pytest.mark.parametrize("with_bg,topk,depth,with_colors", [
+    (False, 0, None, True), (True, 3, None, True),  # colours only
+    (False, 0, "D", True), (True, 2, "ED", True),  # colours + a depth channel
+    (False, 0, "ED", False), (False, 0, "D", False),  # depth only
+])
+def test_opcheck_rasterize(with_bg, topk, depth, with_colors):
     s = _flat_scene(d=4)
     means2d, conics, depths, radii = _projected(s)
     opac = s["opacities"].reshape(1, -1)
     offsets, ids = _ops.intersect_tiles(means2d, conics, opac, depths, radii, s["width"], s["height"], 8)
-    colors = s["colors"].reshape(1, -1, 4)
-    bg = s["backgrounds"].reshape(2, 4) if with_bg else None
-    args = (means2d.detach().requires_grad_(), conics.detach().requires_grad_(), colors.requires_grad_(),
-            opac.requires_grad_(), None if bg is None else bg.requires_grad_(), offsets, ids, s["width"], s["height"],
-            8, topk)
+    colors = s["colors"].reshape(1, -1, 4).requires_grad_() if with_colors else None
+    bg = s["backgrounds"].reshape(2, 4).requires_grad_() if with_bg else None
+    dep = depths.detach().requires_grad_() if depth else None
+    args = (means2d.detach().requires_grad_(), conics.detach().requires_grad_(), colors, opac.requires_grad_(), dep,
+            bg, offsets, ids, s["width"], s["height"], 8, topk, depth == "ED")
     out = _ops.rasterize_to_pixels(*args)
     assert out[1].max() > 0.1
+    assert out[0].shape[-1] == (4 if with_colors else 0) + (1 if depth else 0)
     torch.library.opcheck(_ops.rasterize_to_pixels, args)
 
 
@@ -73,7 +78,8 @@ def test_opcheck_backward_ops():
     g = torch.randn(2, s["height"], s["width"], 3, dtype=torch.float64)
     ga = torch.randn(2, s["height"], s["width"], 1, dtype=torch.float64)
     torch.library.opcheck(_ops.rasterize_to_pixels_backward,
-                          (means2d, conics, colors, opac, None, offsets, ids, s["width"], s["height"], 16, g, ga),
+                          (means2d, conics, colors, opac, None, None, offsets, ids, s["width"], s["height"], 16, False,
+                           g, ga),
                           test_utils=("test_schema", "test_faketensor"))
     vm = torch.randn(1, 2, 10, 2, dtype=torch.float64)
     vc = torch.randn(1, 2, 10, 3, dtype=torch.float64)

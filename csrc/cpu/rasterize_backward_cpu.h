@@ -1,0 +1,339 @@
+// Backward of the compositing (rasterize_forward_cpu.h). Torch-free templates on raw pointers.
+//
+// Each tile replays the forward exactly (the same out-of-line blend_gaussian, so the same skips,
+// stops and transmittances bit for bit: nothing is recovered by dividing T by 1 - alpha), logging
+// every hit with its T_i, then walks the hits back to front with per-pixel suffix sums in double.
+//
+// Where the per-Gaussian sums go, in a fixed order either way (so the result does not depend on the
+// thread count, and both ways give the same bits):
+//  - direct: a parallel unit is a group of whole images that shares no colour or opacity row with
+//    another group; its tiles run in order on one thread and add into the outputs in place;
+//  - buffered (too few groups to share out over the threads): every (image, tile) item writes its
+//    own rows of per-intersection buffers, summed per Gaussian in entry order afterwards. A Gaussian
+//    has at most one entry per tile, so both ways add the per-tile terms in tile order.
+#pragma once
+
+#include <algorithm>
+#include <cstdint>
+#include <memory>
+#include <numeric>
+#include <vector>
+
+#include "cpu/channels.h"
+#include "cpu/raster_args.h"
+#include "cpu/tile_list.h"
+#include "cpu/tile_traversal.h"
+
+namespace geal_splat {
+namespace cpu {
+
+// Gradient outputs, zero on entry. Shapes as the inputs in RasterArgs.
+template <typename T>
+struct RasterGrads {
+  T* v_means2d = nullptr;      // [I, N, 2]
+  T* v_conics = nullptr;       // [I, N, 3]
+  T* v_colors = nullptr;       // [Jc, N, D]; unused when D == 0
+  T* v_opacities = nullptr;    // [Jo, N]
+  T* v_depths = nullptr;       // [I, N]; unused without a depth channel
+  T* v_backgrounds = nullptr;  // [I, D] or nullptr (no gradient wanted / no backgrounds)
+};
+
+// The gradient of one Gaussian of one tile.
+template <typename T>
+struct TileGaussianGrad {
+  double vmx, vmy, vqa, vqb, vqc, vo, vz;
+  const T* vcol;  // [D]
+};
+
+// Adds tile terms straight into the outputs (the caller runs each output row's tiles in order).
+template <typename T>
+struct DirectSink {
+  const RasterArgs<T>& a;
+  const RasterGrads<T>& out;
+  void gaussian(int64_t image, int64_t /*entry*/, int64_t n, const TileGaussianGrad<T>& v) const {
+    const int64_t in = image * a.N + n;
+    out.v_means2d[in * 2 + 0] += T(v.vmx);
+    out.v_means2d[in * 2 + 1] += T(v.vmy);
+    out.v_conics[in * 3 + 0] += T(v.vqa);
+    out.v_conics[in * 3 + 1] += T(v.vqb);
+    out.v_conics[in * 3 + 2] += T(v.vqc);
+    out.v_opacities[a.opacity_row(image) * a.N + n] += T(v.vo);
+    if (a.has_depth()) out.v_depths[in] += T(v.vz);
+    if (a.D > 0) {
+      T* __restrict dst = out.v_colors + (a.color_row(image) * a.N + n) * a.D;
+      const T* __restrict src = v.vcol;
+#pragma omp simd
+      for (int64_t d = 0; d < a.D; ++d) dst[d] += src[d];
+    }
+  }
+  void background(int64_t image, int64_t /*item*/, const T* vbg) const {
+    if (!out.v_backgrounds) return;
+    for (int64_t d = 0; d < a.D; ++d) out.v_backgrounds[image * a.D + d] += vbg[d];
+  }
+};
+
+// Per-intersection buffers (row e = entry e of flat_ids; every row is written exactly once).
+template <typename T>
+struct EntryBuffers {
+  std::unique_ptr<T[]> means2d, conics, colors, opacities, depths, bg_tiles;
+  // Buffers of absent inputs stay null (the sinks test for that).
+  EntryBuffers(const RasterArgs<T>& a, bool backgrounds)
+      : means2d(new T[a.M * 2]), conics(new T[a.M * 3]), colors(a.D > 0 ? new T[a.M * a.D] : nullptr),
+        opacities(new T[a.M]), depths(a.has_depth() ? new T[a.M] : nullptr),
+        bg_tiles(backgrounds && a.D > 0 ? new T[a.I * a.tiles() * a.D] : nullptr) {}
+};
+
+template <typename T>
+struct BufferSink {
+  const RasterArgs<T>& a;
+  const EntryBuffers<T>& buf;
+  void gaussian(int64_t /*image*/, int64_t e, int64_t /*n*/, const TileGaussianGrad<T>& v) const {
+    buf.means2d[e * 2 + 0] = T(v.vmx);
+    buf.means2d[e * 2 + 1] = T(v.vmy);
+    buf.conics[e * 3 + 0] = T(v.vqa);
+    buf.conics[e * 3 + 1] = T(v.vqb);
+    buf.conics[e * 3 + 2] = T(v.vqc);
+    buf.opacities[e] = T(v.vo);
+    if (a.has_depth()) buf.depths[e] = T(v.vz);
+    if (a.D > 0) std::copy(v.vcol, v.vcol + a.D, buf.colors.get() + e * a.D);
+  }
+  void background(int64_t /*image*/, int64_t item, const T* vbg) const {
+    if (buf.bg_tiles) std::copy(vbg, vbg + a.D, buf.bg_tiles.get() + item * a.D);
+  }
+};
+
+// Scratch of one thread, reused across its tiles.
+template <typename T, int TS>
+struct BackwardScratch {
+  TileList<T> g;
+  TileState<T, TS> st;
+  HitStorage<T> log;
+  std::vector<int64_t> kstart;  // [list size + 1] first log entry of each Gaussian
+  std::vector<T> vcol, gc;
+  std::vector<int64_t> pix;
+  std::vector<double> suffix, accd;
+  std::vector<T> gdep, va, vbg;
+  explicit BackwardScratch(int64_t D)
+      : vcol(std::max<int64_t>(D, 1)), gc(TS * TS), pix(TS * TS), suffix(TS * TS), accd(TS * TS), gdep(TS * TS),
+        va(TS * TS), vbg(std::max<int64_t>(D, 1)) {}
+};
+
+// The backward of one (image, tile) item; hands every Gaussian's gradient to the sink.
+template <typename T, int TS, int kD, typename Sink>
+void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t item, const T* v_out,
+                   const T* v_alpha, BackwardScratch<T, TS>& s, const Sink& sink) {
+  const int64_t tiles = a.tiles(), tx = a.tiles_x(), D = a.D, Dout = a.out_channels();
+  const bool depth = a.has_depth();
+  const int64_t image = item / tiles, t = item % tiles;
+  const int64_t x0 = (t % tx) * TS, y0 = (t / tx) * TS;
+  const int64_t tw = std::min<int64_t>(TS, a.width - x0), th = std::min<int64_t>(TS, a.height - y0);
+  const int64_t e0 = a.tile_offsets[item];
+  TileList<T>& g = s.g;
+  g.gather(a, ext, image, e0, a.range_end(item), x0, y0, tw, th);
+  for (int64_t ly = 0; ly < th; ++ly)
+    for (int64_t lx = 0; lx < tw; ++lx) {
+      const int64_t p = ly * TS + lx;
+      s.pix[p] = image_pixel<TS>(image, a.height, a.width, x0, y0, p);
+      s.gdep[p] = depth ? v_out[s.pix[p] * Dout + D] : T(0);
+      s.va[p] = v_alpha[s.pix[p]];
+      s.accd[p] = 0;
+    }
+
+  // Replay, logging the hits of each Gaussian (grouped by Gaussian, in blend order).
+  s.st.reset(tw, th);
+  s.kstart.assign(g.size + 1, 0);
+  int64_t used = 0;
+  const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
+  int64_t processed = 0;
+  for (; processed < g.size && s.st.live > 0; ++processed) {
+    const int64_t k = processed;
+    s.kstart[k] = used;
+    s.log.ensure(used + TS * TS);
+    const HitArrays<T> hits = s.log.arrays().offset(used);
+    const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits);
+    if (depth && a.expected_depth) {
+      const T opk = g.op[k], zk = g.z[k];
+      for (int64_t h = 0; h < nh; ++h) {
+        const T w = std::min(T(kAlphaMax), opk * hits.gauss[h]) * hits.trans[h];
+        s.accd[hits.p[h]] += double(w * zk);
+      }
+    }
+    used += nh;
+  }
+  for (int64_t k = processed; k <= g.size; ++k) s.kstart[k] = used;
+
+  // Per pixel: the expected-depth division's gradient, then
+  // suffix_p = T_final (g . bg - g_alpha), the part of dL/dalpha_i common to every Gaussian i.
+  const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
+  std::fill(s.vbg.begin(), s.vbg.end(), T(0));
+  for (int64_t ly = 0; ly < th; ++ly)
+    for (int64_t lx = 0; lx < tw; ++lx) {
+      const int64_t p = ly * TS + lx;
+      const T trans = s.st.final_trans(p);
+      if (depth && a.expected_depth) {
+        // out = depth_sum / max(alpha, eps) with alpha = 1 - T: d/d depth_sum and d/d alpha.
+        const T alpha = T(1) - trans, denom = std::max(alpha, T(kExpectedDepthMinAlpha));
+        const T g_ed = s.gdep[p];
+        s.gdep[p] = g_ed / denom;
+        if (alpha >= T(kExpectedDepthMinAlpha)) s.va[p] += -g_ed * T(s.accd[p]) / (denom * denom);
+      }
+      double g_bg = 0;
+      if (bg) {
+        const T* gout = v_out + s.pix[p] * Dout;
+        for (int64_t d = 0; d < D; ++d) {
+          g_bg += double(gout[d]) * double(bg[d]);
+          s.vbg[d] += gout[d] * trans;
+        }
+      }
+      s.suffix[p] = double(trans) * (g_bg - double(s.va[p]));
+    }
+  sink.background(image, item, s.vbg.data());
+
+  // Back to front over the Gaussians.
+  for (int64_t k = g.size - 1; k >= 0; --k) {
+    const int64_t h0 = s.kstart[k], h1 = s.kstart[k + 1];
+    TileGaussianGrad<T> v{0, 0, 0, 0, 0, 0, 0, s.vcol.data()};
+    if (h0 == h1) {
+      std::fill(s.vcol.begin(), s.vcol.end(), T(0));
+      sink.gaussian(image, e0 + k, g.id[k], v);
+      continue;
+    }
+    const T opk = g.op[k], zk = g.z[k];
+    const T* ck = g.col[k];
+    // Channels: dL/dw_i = g . c_i for every hit, and the colour gradient sum_p w_i g_p.
+    std::fill(s.vcol.begin(), s.vcol.end(), T(0));
+    T vz = 0;
+    const HitArrays<T> hits = s.log.arrays().offset(h0);
+    const int64_t nh = h1 - h0;
+    for (int64_t h = 0; h < nh; ++h) {
+      const int64_t p = hits.p[h];
+      const T w = std::min(T(kAlphaMax), opk * hits.gauss[h]) * hits.trans[h];
+      const T* gp = v_out + s.pix[p] * Dout;
+      T gcol = (kD != 0 || D > 0) ? channels_dot_axpy<T, kD>(gp, ck, s.vcol.data(), w, D) : T(0);
+      if (depth) {
+        gcol += s.gdep[p] * zk;
+        vz += w * s.gdep[p];
+      }
+      s.gc[h] = gcol;
+    }
+    // Geometry, in double: every hit of one Gaussian is a different pixel, so the suffix updates do
+    // not depend on each other and the loop vectorises.
+    const double mxk = double(g.mx[k]), myk = double(g.my[k]);
+    const double qak = double(g.qa[k]), qbk = double(g.qb[k]), qck = double(g.qc[k]);
+    double vo = 0, vmx = 0, vmy = 0, vqa = 0, vqb = 0, vqc = 0;
+    const T* __restrict gcs = s.gc.data();
+    const T* __restrict hg = hits.gauss;
+    const T* __restrict ht = hits.trans;
+    const typename HitArrays<T>::Index* __restrict hp = hits.p;
+    double* __restrict suffix = s.suffix.data();
+#pragma omp simd reduction(+ : vo, vmx, vmy, vqa, vqb, vqc)
+    for (int64_t h = 0; h < nh; ++h) {
+      const int64_t p = hp[h];
+      const T raw = opk * hg[h];
+      const T alpha = std::min(T(kAlphaMax), raw);
+      const T w = alpha * ht[h];
+      const double gcd = double(gcs[h]);
+      const double v_a = double(ht[h]) * gcd - suffix[p] / (1.0 - double(alpha));
+      suffix[p] += gcd * double(w);
+      // A clamped alpha does not depend on o or sigma.
+      const double live = raw <= T(kAlphaMax) ? 1.0 : 0.0;
+      const double v_sigma = -v_a * double(raw) * live;
+      const double dx = mxk - (double(x0 + p % TS) + 0.5);
+      const double dy = myk - (double(y0 + p / TS) + 0.5);
+      vo += v_a * double(hg[h]) * live;
+      vmx += v_sigma * (qak * dx + qbk * dy);
+      vmy += v_sigma * (qbk * dx + qck * dy);
+      vqa += v_sigma * 0.5 * dx * dx;
+      vqb += v_sigma * dx * dy;
+      vqc += v_sigma * 0.5 * dy * dy;
+    }
+    v.vmx = vmx; v.vmy = vmy; v.vqa = vqa; v.vqb = vqb; v.vqc = vqc; v.vo = vo; v.vz = double(vz);
+    sink.gaussian(image, e0 + k, g.id[k], v);
+  }
+}
+
+// Sums the per-intersection buffers into the outputs, entries in increasing order per output row.
+template <typename T, typename ParallelFor>
+void reduce_entry_buffers(const RasterArgs<T>& a, const EntryBuffers<T>& buf, const RasterGrads<T>& out,
+                          ParallelFor&& pf) {
+  const int64_t tiles = a.tiles(), D = a.D;
+  auto image_begin = [&](int64_t i) { return i < a.I ? a.tile_offsets[i * tiles] : a.M; };
+  auto grain = [&](int64_t rows, int64_t width) {
+    const int64_t work = (a.M / std::max<int64_t>(rows, 1) + 1) * width;
+    return std::max<int64_t>(1, (int64_t(1) << 16) / work);
+  };
+  pf(a.I, grain(a.I, 8), [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      for (int64_t e = image_begin(i); e < image_begin(i + 1); ++e) {
+        const int64_t in = i * a.N + a.flat_ids[e];
+        out.v_means2d[in * 2 + 0] += buf.means2d[e * 2 + 0];
+        out.v_means2d[in * 2 + 1] += buf.means2d[e * 2 + 1];
+        for (int j = 0; j < 3; ++j) out.v_conics[in * 3 + j] += buf.conics[e * 3 + j];
+        if (a.has_depth()) out.v_depths[in] += buf.depths[e];
+      }
+      if (out.v_backgrounds)
+        for (int64_t t = 0; t < tiles; ++t)
+          for (int64_t d = 0; d < D; ++d) out.v_backgrounds[i * D + d] += buf.bg_tiles[(i * tiles + t) * D + d];
+    }
+  });
+  const int64_t rc = a.I / a.Jc;
+  if (D > 0)
+    pf(a.Jc, grain(a.Jc, D), [&](int64_t begin, int64_t end) {
+      for (int64_t j = begin; j < end; ++j)
+        for (int64_t e = image_begin(j * rc); e < image_begin((j + 1) * rc); ++e) {
+          T* __restrict dst = out.v_colors + (j * a.N + a.flat_ids[e]) * D;
+          const T* __restrict src = buf.colors.get() + e * D;
+#pragma omp simd
+          for (int64_t d = 0; d < D; ++d) dst[d] += src[d];
+        }
+    });
+  const int64_t ro = a.I / a.Jo;
+  pf(a.Jo, grain(a.Jo, 1), [&](int64_t begin, int64_t end) {
+    for (int64_t j = begin; j < end; ++j)
+      for (int64_t e = image_begin(j * ro); e < image_begin((j + 1) * ro); ++e)
+        out.v_opacities[j * a.N + a.flat_ids[e]] += buf.opacities[e];
+  });
+}
+
+// Images per direct unit: the smallest group of whole images that owns its colour and opacity rows
+// (a multiple of both I / Jc and I / Jo; their lcm divides I since both do).
+template <typename T>
+inline int64_t images_per_unit(const RasterArgs<T>& a) {
+  return std::lcm(a.I / a.Jc, a.I / a.Jo);
+}
+
+// v_out [I,H,W,D(+1)], v_alpha [I,H,W]; `threads` is the parallel loop's thread count (it only
+// chooses between the direct and the buffered way, which give the same bits).
+template <typename T, typename ParallelFor>
+void rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const RasterGrads<T>& out,
+                        int64_t threads, ParallelFor&& pf) {
+  if (a.I == 0) return;
+  GaussianExtents<T> ext;
+  ext.compute(a, pf);
+  const int64_t tiles = a.tiles(), per_unit = images_per_unit(a), units = a.I / per_unit;
+  const bool direct = threads <= 1 || units >= 4 * threads;
+  dispatch_tile_size(a.tile_size, [&]<int TS>() {
+    dispatch_channels(a.D, [&]<int kD>() {
+      if (direct) {
+        const DirectSink<T> sink{a, out};
+        const int64_t grain = std::max<int64_t>(1, a.items_grain() / (per_unit * tiles));
+        pf(units, grain, [&](int64_t begin, int64_t end) {
+          BackwardScratch<T, TS> s(a.D);
+          for (int64_t item = begin * per_unit * tiles; item < end * per_unit * tiles; ++item)
+            backward_tile<T, TS, kD>(a, ext, item, v_out, v_alpha, s, sink);
+        });
+      } else {
+        EntryBuffers<T> buf(a, out.v_backgrounds != nullptr);
+        const BufferSink<T> sink{a, buf};
+        pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
+          BackwardScratch<T, TS> s(a.D);
+          for (int64_t item = begin; item < end; ++item) backward_tile<T, TS, kD>(a, ext, item, v_out, v_alpha, s, sink);
+        });
+        reduce_entry_buffers(a, buf, out, pf);
+      }
+    });
+  });
+}
+
+}  // namespace cpu
+}  // namespace geal_splat

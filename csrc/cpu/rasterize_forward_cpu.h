@@ -1,0 +1,119 @@
+// Front-to-back alpha compositing of D channels (+ depth) per tile (SPEC §2): the forward pass.
+// Torch-free templates on raw pointers; the caller passes the parallel loop.
+//
+// Work items are (image, tile) pairs. Each item writes only its own pixels, so the result does not
+// depend on how the items are spread over threads.
+#pragma once
+
+#include <algorithm>
+#include <cstdint>
+#include <vector>
+
+#include "cpu/channels.h"
+#include "cpu/raster_args.h"
+#include "cpu/tile_list.h"
+#include "cpu/tile_traversal.h"
+
+namespace geal_splat {
+namespace cpu {
+
+// Keeps the K largest weights of a pixel in decreasing order: a new weight goes after every kept
+// weight >= it, so equal weights keep the front-most first.
+template <typename T>
+inline void topk_insert(T* kw, int32_t* kid, int32_t& count, int64_t K, T w, int32_t id) {
+  if (count >= K && !(w > kw[K - 1])) return;
+  int64_t pos = count < K ? count++ : K - 1;
+  while (pos > 0 && kw[pos - 1] < w) {
+    kw[pos] = kw[pos - 1];
+    kid[pos] = kid[pos - 1];
+    --pos;
+  }
+  kw[pos] = w;
+  kid[pos] = id;
+}
+
+// One tile size (TS) and channel count class (kD, see channels.h) of the forward.
+template <typename T, int TS, int kD, typename ParallelFor>
+void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t K, T* out_colors,
+                            T* out_alphas, int32_t* topk_ids, T* topk_weights, ParallelFor&& pf) {
+  const int64_t tx = a.tiles_x(), tiles = a.tiles(), D = a.D, Dout = a.out_channels();
+  const bool depth = a.has_depth();
+  pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
+    TileList<T> g;
+    TileState<T, TS> st;
+    HitStorage<T> storage;
+    storage.ensure(TS * TS);
+    const HitArrays<T> hits = storage.arrays();
+    std::vector<int32_t> kcount(TS * TS);
+    std::vector<int64_t> pix(TS * TS);
+    // Tile-local accumulator [TS * TS, Dp] with 64-byte rows: the image rows of a wide render are
+    // neither aligned nor contiguous, and the per-hit loads and stores would straddle cache lines.
+    const int64_t Dp = kD > 0 ? kD : (D + kBlock<T> - 1) / kBlock<T> * kBlock<T>;
+    std::vector<T, AlignedAllocator<T>> acc(TS * TS * Dp), accd(TS * TS);
+    for (int64_t item = begin; item < end; ++item) {
+      const int64_t image = item / tiles, t = item % tiles;
+      const int64_t x0 = (t % tx) * TS, y0 = (t / tx) * TS;
+      const int64_t tw = std::min<int64_t>(TS, a.width - x0), th = std::min<int64_t>(TS, a.height - y0);
+      g.gather(a, ext, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
+      st.reset(tw, th);
+      std::fill(acc.begin(), acc.begin() + (th * TS) * Dp, T(0));
+      std::fill(accd.begin(), accd.end(), T(0));
+      for (int64_t ly = 0; ly < th; ++ly)
+        for (int64_t lx = 0; lx < tw; ++lx) {
+          const int64_t p = ly * TS + lx;
+          pix[p] = image_pixel<TS>(image, a.height, a.width, x0, y0, p);
+          if (K > 0) {
+            std::fill(topk_ids + pix[p] * K, topk_ids + (pix[p] + 1) * K, int32_t(-1));
+            std::fill(topk_weights + pix[p] * K, topk_weights + (pix[p] + 1) * K, T(0));
+            kcount[p] = 0;
+          }
+        }
+      const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
+      for (int64_t k = 0; k < g.size && st.live > 0; ++k) {
+        const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, st, hits);
+        const T opk = g.op[k], zk = g.z[k];
+        const T* ck = g.col[k];
+        for (int64_t h = 0; h < nh; ++h) {
+          const int64_t p = hits.p[h];
+          const T w = std::min(T(kAlphaMax), opk * hits.gauss[h]) * hits.trans[h];
+          if (kD != 0 || D > 0) channels_axpy<T, kD>(acc.data() + p * Dp, ck, w, D);
+          if (depth) accd[p] += w * zk;
+          if (K > 0) topk_insert(topk_weights + pix[p] * K, topk_ids + pix[p] * K, kcount[p], K, w, g.id[k]);
+        }
+      }
+      const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
+      for (int64_t ly = 0; ly < th; ++ly)
+        for (int64_t lx = 0; lx < tw; ++lx) {
+          const int64_t p = ly * TS + lx;
+          const T trans = st.final_trans(p), alpha = T(1) - trans;
+          T* o = out_colors + pix[p] * Dout;
+          const T* src = acc.data() + p * Dp;
+          if (bg) {
+            for (int64_t d = 0; d < D; ++d) o[d] = src[d] + trans * bg[d];
+          } else {
+            std::copy(src, src + D, o);
+          }
+          if (depth) o[D] = a.expected_depth ? accd[p] / std::max(alpha, T(kExpectedDepthMinAlpha)) : accd[p];
+          out_alphas[pix[p]] = alpha;
+        }
+    }
+  });
+}
+
+// Forward outputs: out_colors [I,H,W,D(+1)], out_alphas [I,H,W], and when K > 0 topk_ids [I,H,W,K]
+// (int32 Gaussian index, -1 where empty) and topk_weights [I,H,W,K] (alpha_i T_i, decreasing,
+// ties keep the front-most, 0 where empty).
+template <typename T, typename ParallelFor>
+void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_alphas, int32_t* topk_ids,
+                       T* topk_weights, ParallelFor&& pf) {
+  GaussianExtents<T> ext;
+  ext.compute(a, pf);
+  dispatch_tile_size(a.tile_size, [&]<int TS>() {
+    dispatch_channels(a.D, [&]<int kD>() {
+      rasterize_forward_impl<T, TS, kD>(a, ext, K, out_colors, out_alphas, topk_ids, topk_weights, pf);
+    });
+  });
+}
+
+}  // namespace cpu
+}  // namespace geal_splat

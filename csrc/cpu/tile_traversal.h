@@ -1,0 +1,136 @@
+// The blend-order traversal of one tile, shared by the forward and the backward passes so that the
+// backward's replay sees the forward's transmittances bit for bit.
+//
+// Gaussians are visited front to back; each is evaluated on the rows of its pixel box, one whole
+// tile row at a time (TS lanes, a compile-time width, so the row is a few vector instructions:
+// sigma, exp, alpha, the skip and stop tests and the transmittance update are branch-free). The
+// pixels it blends are then compacted into a hit list, which the caller consumes (forward: weights
+// times channels; backward: a log to walk back to front).
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "cpu/constants.h"
+#include "cpu/fast_exp.h"
+#include "cpu/lanes.h"
+#include "cpu/tile_list.h"
+
+#if defined(__GNUC__) || defined(__clang__)
+#define GEAL_SPLAT_NOINLINE __attribute__((noinline))
+#else
+#define GEAL_SPLAT_NOINLINE
+#endif
+
+namespace geal_splat {
+namespace cpu {
+
+// Blended (Gaussian, pixel) pairs as parallel arrays: tile-local pixel p = ly * TS + lx, exp(-sigma),
+// and T_i, the transmittance in front of the Gaussian.
+template <typename T>
+struct HitArrays {
+  using Index = typename LaneInt<T>::type;
+  Index* p;
+  T* gauss;
+  T* trans;
+  HitArrays offset(int64_t h) const { return {p + h, gauss + h, trans + h}; }
+};
+
+// Owned storage for hit arrays, grown on demand.
+template <typename T>
+struct HitStorage {
+  std::vector<typename LaneInt<T>::type> p;
+  std::vector<T> gauss, trans;
+  void ensure(int64_t n) {
+    if (int64_t(p.size()) >= n) return;
+    const int64_t m = std::max<int64_t>(n, 2 * int64_t(p.size()));
+    p.resize(m);
+    gauss.resize(m);
+    trans.resize(m);
+  }
+  HitArrays<T> arrays() { return {p.data(), gauss.data(), trans.data()}; }
+};
+
+// Transmittance of the pixels of a TS x TS tile (row stride TS). The sign is the stop flag: a pixel
+// that has stopped holds -T, so its final transmittance is |trans| and a live pixel has trans > 0.
+// Lanes outside the image (partial border tiles) start stopped and are never blended.
+template <typename T, int TS>
+struct TileState {
+  alignas(64) T trans[TS * TS];
+  int64_t live = 0;  // pixels of the tile that have not stopped
+
+  void reset(int64_t tw, int64_t th) {
+    for (int64_t ly = 0; ly < TS; ++ly)
+      for (int64_t lx = 0; lx < TS; ++lx) trans[ly * TS + lx] = (lx < tw && ly < th) ? T(1) : T(-1);
+    live = tw * th;
+  }
+  T final_trans(int64_t p) const { return std::abs(trans[p]); }
+};
+
+// Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS) to
+// `hits` in blend order and returns their number. (px0, py0) is the centre of the tile's first pixel.
+// A row of the Gaussian's box is evaluated in 64-byte lane vectors (W lanes) covering the box's
+// columns; lanes outside the box are masked. Kept out of line so that forward and backward run the
+// very same instructions.
+template <typename T, int TS>
+GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
+                                           const HitArrays<T>& hits) {
+  constexpr int W = TS < int(64 / sizeof(T)) ? TS : int(64 / sizeof(T));
+  using L = Lanes<T, W>;
+  using V = typename L::V;
+  using M = typename L::M;
+  const int64_t r0 = g.by0[k], r1 = g.by1[k];
+  const int64_t c0 = g.bx0[k], c1 = g.bx1[k];
+  if (r0 > r1 || c0 > c1) return 0;
+  const T mx = g.mx[k], my = g.my[k], qa = g.qa[k], qb = g.qb[k], qc = g.qc[k], op = g.op[k], thr = g.thr[k];
+  const V alpha_max = L::broadcast(T(kAlphaMax));
+  int64_t nh = 0, stopped = 0;
+  // Only the lane vectors that overlap the box's columns.
+  for (int64_t x = c0 / W * W; x <= c1; x += W) {
+    const V lane = L::iota() + T(x);
+    const M lane_index = L::int_iota() + typename L::I(x);
+    const V dx = mx - (px0 + lane);
+    const V dxx = qa * dx * dx;
+    const M in_box = (lane >= T(c0)) & (lane <= T(c1));
+    for (int64_t ly = r0; ly <= r1; ++ly) {
+      const T dy = my - (py0 + T(ly));
+      const V sigma = T(0.5) * (dxx + qc * dy * dy) + qb * dx * dy;
+      const V gauss = fast_exp<T, W>(-sigma);
+      const V raw = op * gauss;
+      const V alpha = raw < alpha_max ? raw : alpha_max;  // std::min(kAlphaMax, raw), NaN-safe alike
+      T* row = s.trans + ly * TS + x;
+      const V t = L::load(row);
+      const M live = in_box & (t > T(0)) & (sigma <= thr) & (alpha >= T(kAlphaMin));
+      const V next = t * (T(1) - alpha);
+      const M stop = live & (next < T(kTransmittanceMin));
+      const M hit = live & ~stop;
+      L::store(row, stop ? -t : (hit ? next : t));
+      stopped += count_true<T, W>(stop);
+      nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hits.p + nh, gauss, hits.gauss + nh, t,
+                                 hits.trans + nh);
+    }
+  }
+  s.live -= stopped;
+  return nh;
+}
+
+// The tile's pixel (p = ly * TS + lx) as an offset into the [I, H, W] image grid.
+template <int TS>
+inline int64_t image_pixel(int64_t image, int64_t height, int64_t width, int64_t x0, int64_t y0, int64_t p) {
+  return (image * height + y0 + p / TS) * width + x0 + p % TS;
+}
+
+// Runs f.template operator()<TS>() for the run-time tile size (8, 16 or 32; checked by the drivers).
+template <typename F>
+inline void dispatch_tile_size(int64_t tile_size, F&& f) {
+  switch (tile_size) {
+    case 8: f.template operator()<8>(); break;
+    case 32: f.template operator()<32>(); break;
+    default: f.template operator()<16>(); break;
+  }
+}
+
+}  // namespace cpu
+}  // namespace geal_splat
