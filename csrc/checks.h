@@ -34,9 +34,9 @@ inline bool any_non_finite(const T* p, int64_t begin, int64_t end) {
 }
 
 // One pass over the raw values (at::isfinite(t).all() allocates a mask and costs several ops,
-// which is most of the time of a small render).
-inline void check_finite(const at::Tensor& t, const char* name) {
-  if (t.numel() == 0) return;
+// which is most of the time of a small render). Float tensors only.
+inline bool all_finite(const at::Tensor& t) {
+  if (t.numel() == 0) return true;
   const at::Tensor c = t.contiguous();
   std::atomic<bool> bad{false};
   AT_DISPATCH_FLOATING_TYPES(c.scalar_type(), "check_finite", [&] {
@@ -45,7 +45,11 @@ inline void check_finite(const at::Tensor& t, const char* name) {
       if (any_non_finite(p, b, e)) bad = true;
     });
   });
-  TORCH_CHECK(!bad, name, " contains NaN or Inf");
+  return !bad;
+}
+
+inline void check_finite(const at::Tensor& t, const char* name) {
+  TORCH_CHECK(all_finite(t), name, " contains NaN or Inf");
 }
 
 // The parallel loop handed to the torch-free kernels: at::parallel_for honours torch.set_num_threads.

@@ -6,6 +6,8 @@
 
 #include <string>
 
+#include "checks.h"
+
 TORCH_LIBRARY(geal_splat, m) {
   // EWA projection (SPEC §2). Shapes: see csrc/projection.h.
   m.def(
@@ -88,4 +90,6 @@ pybind11::dict build_info() {
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("build_info", &geal_splat::build_info, "Compiler, flags, OpenMP, SIMD level and thread count of this build.");
+  // Eager-mode input validation (not an op: rasterization() skips it under torch.compile).
+  m.def("all_finite", &geal_splat::all_finite, "Whether a float32/float64 CPU tensor has no NaN or Inf.");
 }

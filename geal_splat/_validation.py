@@ -13,6 +13,8 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor
 
+from . import _C
+
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
 TILE_SIZES = (8, 16, 32)
 _FLOAT_DTYPES = (torch.float32, torch.float64)
@@ -44,7 +46,9 @@ def check_finite(x: Tensor, name: str) -> None:
     """NaN/Inf check (eager only: under torch.compile the C++ driver repeats it at run time)."""
     if torch.compiler.is_compiling():
         return
-    if x.numel() > 0 and not bool(torch.isfinite(x).all()):
+    # One raw pass in C++ (torch.isfinite(x).all() is three ops and a sync, most of a small render's
+    # validation time).
+    if x.numel() > 0 and not _C.all_finite(x.detach()):
         raise ValueError(f"{name} contains NaN or Inf")
 
 

@@ -92,6 +92,22 @@ inline T horizontal_sum(typename Lanes<T, W>::V v) {
   return a[0];
 }
 
+// Whether any lane of m is true.
+template <typename T, int W>
+inline bool any_true(typename Lanes<T, W>::M m) {
+#if defined(GEAL_SPLAT_AVX512_COMPRESS)
+  constexpr int kBytes = int(W * sizeof(T));
+  if constexpr (kBytes == 64) {
+    __m512i v;
+    std::memcpy(&v, &m, 64);
+    return _mm512_test_epi32_mask(v, v) != 0;
+  }
+#endif
+  typename LaneInt<T>::type acc = 0;
+  for (int i = 0; i < W; ++i) acc |= m[i];
+  return acc != 0;
+}
+
 // Number of true lanes of m (lanes are -1 where true).
 template <typename T, int W>
 inline int count_true(typename Lanes<T, W>::M m) {
@@ -115,10 +131,11 @@ inline int count_true(typename Lanes<T, W>::M m) {
   return n;
 }
 
-// Writes the lanes of each value vector where `keep` is true, in lane order, to the matching
-// output (no lane is written past the kept ones) and returns how many were kept. This is the
-// hit compaction of the blend; with AVX-512 it is a compress-store per 64 bytes (a scalar loop
-// over lanes, through memory, cost more than all the arithmetic of the row).
+// Writes the lanes of each value vector where `keep` is true, in lane order, to the front of the
+// matching output and returns how many were kept. Up to W lanes past the kept ones may be written
+// too (scratch: outputs need W elements of slack). This is the hit compaction of the blend; with
+// AVX-512 it is a register compress plus a plain store per 64 bytes (a compress straight to memory
+// is microcoded and slow on Intel cores; a scalar loop over lanes cost more than the whole row).
 template <typename T, int W>
 inline int compress_lanes(typename Lanes<T, W>::M keep, typename Lanes<T, W>::M ints,
                           typename LaneInt<T>::type* __restrict out_ints, typename Lanes<T, W>::V a,
@@ -126,43 +143,56 @@ inline int compress_lanes(typename Lanes<T, W>::M keep, typename Lanes<T, W>::M 
   using I = typename LaneInt<T>::type;
 #if defined(GEAL_SPLAT_AVX512_COMPRESS)
   constexpr int kBytes = int(W * sizeof(T));
-  if constexpr (kBytes % 64 == 0 || kBytes == 32) {
-    constexpr int kChunk = kBytes % 64 == 0 ? 64 : 32;
-    constexpr int kPer = kChunk / int(sizeof(T));
-    const char* km = reinterpret_cast<const char*>(&keep);
-    const char* ki = reinterpret_cast<const char*>(&ints);
-    const char* ka = reinterpret_cast<const char*>(&a);
-    const char* kb = reinterpret_cast<const char*>(&b);
+  if constexpr (kBytes % 64 == 0) {
     int n = 0;
-    for (int c = 0; c < kBytes; c += kChunk) {
-      if constexpr (kChunk == 64 && sizeof(T) == 4) {
-        const __mmask16 k = _mm512_movepi32_mask(_mm512_loadu_si512(km + c));
-        _mm512_mask_compressstoreu_epi32(out_ints + n, k, _mm512_loadu_si512(ki + c));
-        _mm512_mask_compressstoreu_ps(out_a + n, k, _mm512_loadu_ps(reinterpret_cast<const float*>(ka + c)));
-        _mm512_mask_compressstoreu_ps(out_b + n, k, _mm512_loadu_ps(reinterpret_cast<const float*>(kb + c)));
-        n += __builtin_popcount(unsigned(k));
-      } else if constexpr (kChunk == 64) {
-        const __mmask8 k = _mm512_movepi64_mask(_mm512_loadu_si512(km + c));
-        _mm512_mask_compressstoreu_epi64(out_ints + n, k, _mm512_loadu_si512(ki + c));
-        _mm512_mask_compressstoreu_pd(out_a + n, k, _mm512_loadu_pd(reinterpret_cast<const double*>(ka + c)));
-        _mm512_mask_compressstoreu_pd(out_b + n, k, _mm512_loadu_pd(reinterpret_cast<const double*>(kb + c)));
-        n += __builtin_popcount(unsigned(k));
-      } else if constexpr (sizeof(T) == 4) {
-        const __mmask8 k = _mm256_movepi32_mask(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(km + c)));
-        _mm256_mask_compressstoreu_epi32(out_ints + n, k, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(ki + c)));
-        _mm256_mask_compressstoreu_ps(out_a + n, k, _mm256_loadu_ps(reinterpret_cast<const float*>(ka + c)));
-        _mm256_mask_compressstoreu_ps(out_b + n, k, _mm256_loadu_ps(reinterpret_cast<const float*>(kb + c)));
+    for (int c = 0; c < kBytes; c += 64) {
+      __m512i km, ki;
+      std::memcpy(&km, reinterpret_cast<const char*>(&keep) + c, 64);
+      std::memcpy(&ki, reinterpret_cast<const char*>(&ints) + c, 64);
+      if constexpr (sizeof(T) == 4) {
+        __m512 va, vb;
+        std::memcpy(&va, reinterpret_cast<const char*>(&a) + c, 64);
+        std::memcpy(&vb, reinterpret_cast<const char*>(&b) + c, 64);
+        const __mmask16 k = _mm512_movepi32_mask(km);
+        _mm512_storeu_si512(out_ints + n, _mm512_maskz_compress_epi32(k, ki));
+        _mm512_storeu_ps(out_a + n, _mm512_maskz_compress_ps(k, va));
+        _mm512_storeu_ps(out_b + n, _mm512_maskz_compress_ps(k, vb));
         n += __builtin_popcount(unsigned(k));
       } else {
-        const __mmask8 k = _mm256_movepi64_mask(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(km + c)));
-        _mm256_mask_compressstoreu_epi64(out_ints + n, k, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(ki + c)));
-        _mm256_mask_compressstoreu_pd(out_a + n, k, _mm256_loadu_pd(reinterpret_cast<const double*>(ka + c)));
-        _mm256_mask_compressstoreu_pd(out_b + n, k, _mm256_loadu_pd(reinterpret_cast<const double*>(kb + c)));
+        __m512d va, vb;
+        std::memcpy(&va, reinterpret_cast<const char*>(&a) + c, 64);
+        std::memcpy(&vb, reinterpret_cast<const char*>(&b) + c, 64);
+        const __mmask8 k = _mm512_movepi64_mask(km);
+        _mm512_storeu_si512(out_ints + n, _mm512_maskz_compress_epi64(k, ki));
+        _mm512_storeu_pd(out_a + n, _mm512_maskz_compress_pd(k, va));
+        _mm512_storeu_pd(out_b + n, _mm512_maskz_compress_pd(k, vb));
         n += __builtin_popcount(unsigned(k));
       }
-      (void)kPer;
     }
     return n;
+  } else if constexpr (kBytes == 32) {
+    __m256i km, ki;
+    std::memcpy(&km, &keep, 32);
+    std::memcpy(&ki, &ints, 32);
+    if constexpr (sizeof(T) == 4) {
+      __m256 va, vb;
+      std::memcpy(&va, &a, 32);
+      std::memcpy(&vb, &b, 32);
+      const __mmask8 k = _mm256_movepi32_mask(km);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out_ints), _mm256_maskz_compress_epi32(k, ki));
+      _mm256_storeu_ps(out_a, _mm256_maskz_compress_ps(k, va));
+      _mm256_storeu_ps(out_b, _mm256_maskz_compress_ps(k, vb));
+      return __builtin_popcount(unsigned(k));
+    } else {
+      __m256d va, vb;
+      std::memcpy(&va, &a, 32);
+      std::memcpy(&vb, &b, 32);
+      const __mmask8 k = _mm256_movepi64_mask(km);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out_ints), _mm256_maskz_compress_epi64(k, ki));
+      _mm256_storeu_pd(out_a, _mm256_maskz_compress_pd(k, va));
+      _mm256_storeu_pd(out_b, _mm256_maskz_compress_pd(k, vb));
+      return __builtin_popcount(unsigned(k));
+    }
   }
 #endif
   int n = 0;

@@ -148,7 +148,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
   for (; processed < g.size && s.st.live > 0; ++processed) {
     const int64_t k = processed;
     s.kstart[k] = used;
-    s.log.ensure(used + TS * TS);
+    s.log.ensure(used + kHitCapacity<TS>);
     const HitArrays<T> hits = s.log.arrays().offset(used);
     const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits);
     if (depth && a.expected_depth) {
@@ -205,17 +205,21 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
     T vz = 0;
     const HitArrays<T> hits = s.log.arrays().offset(h0);
     const int64_t nh = h1 - h0;
+    // With a compile-time channel count the colour gradient lives in registers (vloc), not in memory.
+    T vloc[kD > 0 ? kD : 1] = {};
+    T* vc = kD > 0 ? vloc : s.vcol.data();
     for (int64_t h = 0; h < nh; ++h) {
       const int64_t p = hits.p[h];
       const T w = std::min(T(kAlphaMax), opk * hits.gauss[h]) * hits.trans[h];
       const T* gp = v_out + s.pix[p] * Dout;
-      T gcol = (kD != 0 || D > 0) ? channels_dot_axpy<T, kD>(gp, ck, s.vcol.data(), w, D) : T(0);
+      T gcol = (kD != 0 || D > 0) ? channels_dot_axpy<T, kD>(gp, ck, vc, w, D) : T(0);
       if (depth) {
         gcol += s.gdep[p] * zk;
         vz += w * s.gdep[p];
       }
       s.gc[h] = gcol;
     }
+    if constexpr (kD > 0) std::copy(vloc, vloc + kD, s.vcol.begin());
     // Geometry, in double: every hit of one Gaussian is a different pixel, so the suffix updates do
     // not depend on each other and the loop vectorises.
     const double mxk = double(g.mx[k]), myk = double(g.my[k]);

@@ -42,7 +42,7 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     TileList<T> g;
     TileState<T, TS> st;
     HitStorage<T> storage;
-    storage.ensure(TS * TS);
+    storage.ensure(kHitCapacity<TS>);
     const HitArrays<T> hits = storage.arrays();
     std::vector<int32_t> kcount(TS * TS);
     std::vector<int64_t> pix(TS * TS);

@@ -69,8 +69,12 @@ struct TileState {
   T final_trans(int64_t p) const { return std::abs(trans[p]); }
 };
 
-// Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS) to
-// `hits` in blend order and returns their number. (px0, py0) is the centre of the tile's first pixel.
+// Room a hit buffer needs for one blend_gaussian call: TS * TS hits plus the compaction's slack.
+template <int TS>
+constexpr int64_t kHitCapacity = TS * TS + 64;
+
+// Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS; the
+// buffer needs kHitCapacity<TS>) to `hits` in blend order and returns their number. (px0, py0) is the centre of the tile's first pixel.
 // A row of the Gaussian's box is evaluated in 64-byte lane vectors (W lanes) covering the box's
 // columns; lanes outside the box are masked. Kept out of line so that forward and backward run the
 // very same instructions.
@@ -86,6 +90,7 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
   if (r0 > r1 || c0 > c1) return 0;
   const T mx = g.mx[k], my = g.my[k], qa = g.qa[k], qb = g.qb[k], qc = g.qc[k], op = g.op[k], thr = g.thr[k];
   const V alpha_max = L::broadcast(T(kAlphaMax));
+  const M all_lanes = L::int_iota() >= 0, no_lanes = L::int_iota() < 0;
   int64_t nh = 0, stopped = 0;
   // Only the lane vectors that overlap the box's columns.
   for (int64_t x = c0 / W * W; x <= c1; x += W) {
@@ -94,15 +99,11 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
     const V dx = mx - (px0 + lane);
     const V dxx = qa * dx * dx;
     const M in_box = (lane >= T(c0)) & (lane <= T(c1));
-    for (int64_t ly = r0; ly <= r1; ++ly) {
-      const T dy = my - (py0 + T(ly));
-      const V sigma = T(0.5) * (dxx + qc * dy * dy) + qb * dx * dy;
-      const V gauss = fast_exp<T, W>(-sigma);
+    // Applies the blend to one row, given its lane values; returns nothing, updates nh / stopped.
+    auto apply = [&](int64_t ly, T* row, V t, M candidate, V gauss) {
       const V raw = op * gauss;
       const V alpha = raw < alpha_max ? raw : alpha_max;  // std::min(kAlphaMax, raw), NaN-safe alike
-      T* row = s.trans + ly * TS + x;
-      const V t = L::load(row);
-      const M live = in_box & (t > T(0)) & (sigma <= thr) & (alpha >= T(kAlphaMin));
+      const M live = candidate & (alpha >= T(kAlphaMin));
       const V next = t * (T(1) - alpha);
       const M stop = live & (next < T(kTransmittanceMin));
       const M hit = live & ~stop;
@@ -110,6 +111,25 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
       stopped += count_true<T, W>(stop);
       nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hits.p + nh, gauss, hits.gauss + nh, t,
                                  hits.trans + nh);
+    };
+    // Two rows per step: their exps are independent, and side by side the core overlaps them (one
+    // row's dependency chain is far longer than its instruction count).
+    for (int64_t ly = r0; ly <= r1; ly += 2) {
+      const bool two = ly + 1 <= r1;
+      const int64_t lb = two ? ly + 1 : ly;
+      const T dya = my - (py0 + T(ly)), dyb = my - (py0 + T(lb));
+      const V sa = T(0.5) * (dxx + qc * dya * dya) + qb * dx * dya;
+      const V sb = T(0.5) * (dxx + qc * dyb * dyb) + qb * dx * dyb;
+      T* rowa = s.trans + ly * TS + x;
+      T* rowb = s.trans + lb * TS + x;
+      const V ta = L::load(rowa), tb = L::load(rowb);
+      // Rows outside the ellipse (box corners) or already opaque skip the exp.
+      const M ca = in_box & (ta > T(0)) & (sa <= thr);
+      const M cb = in_box & (tb > T(0)) & (sb <= thr) & (two ? all_lanes : no_lanes);
+      if (!any_true<T, W>(ca | cb)) continue;
+      const V ga = fast_exp<T, W>(-sa), gb = fast_exp<T, W>(-sb);
+      apply(ly, rowa, ta, ca, ga);
+      if (two) apply(lb, rowb, tb, cb, gb);
     }
   }
   s.live -= stopped;
