@@ -272,7 +272,7 @@ def write_report(doc: dict, out: str) -> str:
         f"1-minute load average during the runs: {min(loads):.1f} – {max(loads):.1f} (other jobs shared the machine)."
         if loads else "",
         "",
-        f"Timing: median of repeated runs after warm-up; 'fwd' under no_grad, 'fwd+bwd' = forward + loss + "
+        f"Timing: median of repeated runs after warm-up; 'fwd' under no_grad, 'fwd+bwd' = forward + VJP with random cotangents via "
         f"autograd.grad to means, quats, scales, opacities, colours. Memory: {doc.get('memory_method')}.",
         "The oracle is geal_splat._torch_impl (dense, every pixel against every Gaussian, autograd with "
         "per-chunk checkpointing); it ran once per configuration.",
