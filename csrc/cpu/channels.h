@@ -4,9 +4,7 @@
 // the ops; only the loop shape is chosen here.
 #pragma once
 
-#include <cstddef>
 #include <cstdint>
-#include <new>
 
 #include "cpu/lanes.h"
 
@@ -16,19 +14,6 @@ namespace cpu {
 // Elements of T in one 64-byte block (an AVX-512 register, two AVX2 registers).
 template <typename T>
 constexpr int kBlock = int(64 / sizeof(T));
-
-// std::vector storage aligned to 64 bytes (tile accumulators whose rows are whole vectors).
-template <typename T>
-struct AlignedAllocator {
-  using value_type = T;
-  AlignedAllocator() = default;
-  template <typename U>
-  AlignedAllocator(const AlignedAllocator<U>&) {}
-  T* allocate(std::size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64))); }
-  void deallocate(T* p, std::size_t) { ::operator delete(p, std::align_val_t(64)); }
-  bool operator==(const AlignedAllocator&) const { return true; }
-  bool operator!=(const AlignedAllocator&) const { return false; }
-};
 
 // out[d] += w * c[d] for d < D; kD > 0 fixes D = kD at compile time.
 template <typename T, int kD>

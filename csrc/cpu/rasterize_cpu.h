@@ -4,6 +4,7 @@
 //   tile_list.h            one tile's Gaussians in blend order, structure of arrays
 //   tile_traversal.h       the vectorised blend of one Gaussian over a tile (shared by both passes)
 //   channels.h             the per-hit channel loops
+//   lanes.h / fast_exp.h   SIMD lane vectors (GCC/Clang vector extension) and a vectorisable exp
 //   rasterize_forward_cpu.h / rasterize_backward_cpu.h
 #pragma once
 

@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "cpu/aligned_allocator.h"
 #include "cpu/channels.h"
 #include "cpu/raster_args.h"
 #include "cpu/tile_list.h"

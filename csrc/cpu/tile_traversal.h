@@ -1,11 +1,11 @@
 // The blend-order traversal of one tile, shared by the forward and the backward passes so that the
 // backward's replay sees the forward's transmittances bit for bit.
 //
-// Gaussians are visited front to back; each is evaluated on the rows of its pixel box, one whole
-// tile row at a time (TS lanes, a compile-time width, so the row is a few vector instructions:
-// sigma, exp, alpha, the skip and stop tests and the transmittance update are branch-free). The
-// pixels it blends are then compacted into a hit list, which the caller consumes (forward: weights
-// times channels; backward: a log to walk back to front).
+// Gaussians are visited front to back; each is evaluated on the rows of its pixel box in 64-byte
+// SIMD lane vectors (16 floats / 8 doubles; a compile-time width, so a row segment is a few vector
+// instructions: sigma, exp, alpha, the skip and stop tests and the transmittance update are
+// branch-free). The pixels it blends are compacted into a hit list, which the caller consumes
+// (forward: weights times channels; backward: a log to walk back to front).
 #pragma once
 
 #include <algorithm>
@@ -74,10 +74,11 @@ template <int TS>
 constexpr int64_t kHitCapacity = TS * TS + 64;
 
 // Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS; the
-// buffer needs kHitCapacity<TS>) to `hits` in blend order and returns their number. (px0, py0) is the centre of the tile's first pixel.
-// A row of the Gaussian's box is evaluated in 64-byte lane vectors (W lanes) covering the box's
-// columns; lanes outside the box are masked. Kept out of line so that forward and backward run the
-// very same instructions.
+// buffer needs kHitCapacity<TS>) to `hits` and returns their number. (px0, py0) is the centre of
+// the tile's first pixel. A row of the Gaussian's box is evaluated in W-lane vectors covering the
+// box's columns; lanes outside the box are masked. Hits come grouped by lane vector, then by row
+// (each pixel at most once). Kept out of line so that forward and backward run the very same
+// instructions.
 template <typename T, int TS>
 GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
                                            const HitArrays<T>& hits) {
