@@ -349,7 +349,7 @@ def plot_step_split(timing: dict, path: str) -> None:
 
 
 def write_atomic(path: str, text: str) -> None:
-    from geal.data.fileio import atomic_write
+    from geal.atomic import atomic_write
 
     with atomic_write(path, "w", encoding="utf-8") as handle:
         handle.write(text)
