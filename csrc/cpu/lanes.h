@@ -92,16 +92,52 @@ inline T horizontal_sum(typename Lanes<T, W>::V v) {
   return a[0];
 }
 
+#if defined(GEAL_SPLAT_AVX512_COMPRESS)
+// The AVX-512 forms of the mask operations below, for a lane vector of kBytes = 32 or 64 bytes and
+// lanes of kLane = 4 or 8 bytes (the widths the blend uses). Value lanes are moved as lane-wide
+// integers, so one compress serves float, double and index vectors alike.
+namespace avx512 {
+
+template <int kBytes, int kLane>
+inline unsigned mask_bits(const void* m) {  // bit i set where lane i of the mask is true (-1)
+  if constexpr (kBytes == 64) {
+    const __m512i v = _mm512_loadu_si512(m);
+    if constexpr (kLane == 4) return _mm512_movepi32_mask(v);
+    else return _mm512_movepi64_mask(v);
+  } else {
+    const __m256i v = _mm256_loadu_si256(static_cast<const __m256i*>(m));
+    if constexpr (kLane == 4) return _mm256_movepi32_mask(v);
+    else return _mm256_movepi64_mask(v);
+  }
+}
+
+// Stores the lanes of v selected by bits k to the front of out, then zeros up to the full width.
+template <int kBytes, int kLane>
+inline void compress(void* out, const void* v, unsigned k) {
+  if constexpr (kBytes == 64) {
+    const __m512i x = _mm512_loadu_si512(v);
+    if constexpr (kLane == 4) _mm512_storeu_si512(out, _mm512_maskz_compress_epi32(__mmask16(k), x));
+    else _mm512_storeu_si512(out, _mm512_maskz_compress_epi64(__mmask8(k), x));
+  } else {
+    const __m256i x = _mm256_loadu_si256(static_cast<const __m256i*>(v));
+    __m256i* o = static_cast<__m256i*>(out);
+    if constexpr (kLane == 4) _mm256_storeu_si256(o, _mm256_maskz_compress_epi32(__mmask8(k), x));
+    else _mm256_storeu_si256(o, _mm256_maskz_compress_epi64(__mmask8(k), x));
+  }
+}
+
+}  // namespace avx512
+
+// Whether the AVX-512 forms apply to W lanes of T.
+template <typename T, int W>
+constexpr bool kAvx512Lanes = W * sizeof(T) == 32 || W * sizeof(T) == 64;
+#endif
+
 // Whether any lane of m is true.
 template <typename T, int W>
 inline bool any_true(typename Lanes<T, W>::M m) {
 #if defined(GEAL_SPLAT_AVX512_COMPRESS)
-  constexpr int kBytes = int(W * sizeof(T));
-  if constexpr (kBytes == 64) {
-    __m512i v;
-    std::memcpy(&v, &m, 64);
-    return _mm512_test_epi32_mask(v, v) != 0;
-  }
+  if constexpr (kAvx512Lanes<T, W>) return avx512::mask_bits<W * sizeof(T), sizeof(T)>(&m) != 0;
 #endif
   typename LaneInt<T>::type acc = 0;
   for (int i = 0; i < W; ++i) acc |= m[i];
@@ -112,19 +148,7 @@ inline bool any_true(typename Lanes<T, W>::M m) {
 template <typename T, int W>
 inline int count_true(typename Lanes<T, W>::M m) {
 #if defined(GEAL_SPLAT_AVX512_COMPRESS)
-  constexpr int kBytes = int(W * sizeof(T));
-  if constexpr (kBytes % 64 == 0) {
-    const char* km = reinterpret_cast<const char*>(&m);
-    int c = 0;
-    for (int b = 0; b < kBytes; b += 64) {
-      const __m512i v = _mm512_loadu_si512(km + b);
-      if constexpr (sizeof(T) == 4)
-        c += __builtin_popcount(unsigned(_mm512_movepi32_mask(v)));
-      else
-        c += __builtin_popcount(unsigned(_mm512_movepi64_mask(v)));
-    }
-    return c;
-  }
+  if constexpr (kAvx512Lanes<T, W>) return __builtin_popcount(avx512::mask_bits<W * sizeof(T), sizeof(T)>(&m));
 #endif
   int n = 0;
   for (int i = 0; i < W; ++i) n -= int(m[i]);
@@ -134,65 +158,21 @@ inline int count_true(typename Lanes<T, W>::M m) {
 // Writes the lanes of each value vector where `keep` is true, in lane order, to the front of the
 // matching output and returns how many were kept. Up to W lanes past the kept ones may be written
 // too (scratch: outputs need W elements of slack). This is the hit compaction of the blend; with
-// AVX-512 it is a register compress plus a plain store per 64 bytes (a compress straight to memory
-// is microcoded and slow on Intel cores; a scalar loop over lanes cost more than the whole row).
+// AVX-512 it is a register compress plus a plain store (a compress straight to memory is
+// microcoded and slow on Intel cores; a scalar loop over lanes cost more than the whole row).
 template <typename T, int W>
 inline int compress_lanes(typename Lanes<T, W>::M keep, typename Lanes<T, W>::M ints,
                           typename LaneInt<T>::type* __restrict out_ints, typename Lanes<T, W>::V a,
                           T* __restrict out_a, typename Lanes<T, W>::V b, T* __restrict out_b) {
   using I = typename LaneInt<T>::type;
 #if defined(GEAL_SPLAT_AVX512_COMPRESS)
-  constexpr int kBytes = int(W * sizeof(T));
-  if constexpr (kBytes % 64 == 0) {
-    int n = 0;
-    for (int c = 0; c < kBytes; c += 64) {
-      __m512i km, ki;
-      std::memcpy(&km, reinterpret_cast<const char*>(&keep) + c, 64);
-      std::memcpy(&ki, reinterpret_cast<const char*>(&ints) + c, 64);
-      if constexpr (sizeof(T) == 4) {
-        __m512 va, vb;
-        std::memcpy(&va, reinterpret_cast<const char*>(&a) + c, 64);
-        std::memcpy(&vb, reinterpret_cast<const char*>(&b) + c, 64);
-        const __mmask16 k = _mm512_movepi32_mask(km);
-        _mm512_storeu_si512(out_ints + n, _mm512_maskz_compress_epi32(k, ki));
-        _mm512_storeu_ps(out_a + n, _mm512_maskz_compress_ps(k, va));
-        _mm512_storeu_ps(out_b + n, _mm512_maskz_compress_ps(k, vb));
-        n += __builtin_popcount(unsigned(k));
-      } else {
-        __m512d va, vb;
-        std::memcpy(&va, reinterpret_cast<const char*>(&a) + c, 64);
-        std::memcpy(&vb, reinterpret_cast<const char*>(&b) + c, 64);
-        const __mmask8 k = _mm512_movepi64_mask(km);
-        _mm512_storeu_si512(out_ints + n, _mm512_maskz_compress_epi64(k, ki));
-        _mm512_storeu_pd(out_a + n, _mm512_maskz_compress_pd(k, va));
-        _mm512_storeu_pd(out_b + n, _mm512_maskz_compress_pd(k, vb));
-        n += __builtin_popcount(unsigned(k));
-      }
-    }
-    return n;
-  } else if constexpr (kBytes == 32) {
-    __m256i km, ki;
-    std::memcpy(&km, &keep, 32);
-    std::memcpy(&ki, &ints, 32);
-    if constexpr (sizeof(T) == 4) {
-      __m256 va, vb;
-      std::memcpy(&va, &a, 32);
-      std::memcpy(&vb, &b, 32);
-      const __mmask8 k = _mm256_movepi32_mask(km);
-      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out_ints), _mm256_maskz_compress_epi32(k, ki));
-      _mm256_storeu_ps(out_a, _mm256_maskz_compress_ps(k, va));
-      _mm256_storeu_ps(out_b, _mm256_maskz_compress_ps(k, vb));
-      return __builtin_popcount(unsigned(k));
-    } else {
-      __m256d va, vb;
-      std::memcpy(&va, &a, 32);
-      std::memcpy(&vb, &b, 32);
-      const __mmask8 k = _mm256_movepi64_mask(km);
-      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out_ints), _mm256_maskz_compress_epi64(k, ki));
-      _mm256_storeu_pd(out_a, _mm256_maskz_compress_pd(k, va));
-      _mm256_storeu_pd(out_b, _mm256_maskz_compress_pd(k, vb));
-      return __builtin_popcount(unsigned(k));
-    }
+  if constexpr (kAvx512Lanes<T, W>) {
+    constexpr int kBytes = int(W * sizeof(T)), kLane = int(sizeof(T));
+    const unsigned k = avx512::mask_bits<kBytes, kLane>(&keep);
+    avx512::compress<kBytes, kLane>(out_ints, &ints, k);
+    avx512::compress<kBytes, kLane>(out_a, &a, k);
+    avx512::compress<kBytes, kLane>(out_b, &b, k);
+    return __builtin_popcount(k);
   }
 #endif
   int n = 0;
