@@ -36,6 +36,15 @@ struct RasterArgs {
   int64_t tiles_y() const { return (height + tile_size - 1) / tile_size; }
   int64_t tiles() const { return tiles_x() * tiles_y(); }
   int64_t range_end(int64_t item) const { return item + 1 < I * tiles() ? tile_offsets[item + 1] : M; }
+  // Where work item `item` (image-major over the tiles) lies: its image and its pixel rectangle
+  // [x0, x0 + tw) x [y0, y0 + th) (partial at the right and bottom borders).
+  struct TileRect {
+    int64_t image, x0, y0, tw, th;
+  };
+  TileRect tile_rect(int64_t item) const {
+    const int64_t t = item % tiles(), x0 = (t % tiles_x()) * tile_size, y0 = (t / tiles_x()) * tile_size;
+    return {item / tiles(), x0, y0, std::min(tile_size, width - x0), std::min(tile_size, height - y0)};
+  }
   int64_t color_row(int64_t image) const { return image / (I / Jc); }
   int64_t opacity_row(int64_t image) const { return image / (I / Jo); }
   // (image, tile) items per parallel chunk, from the average work of an item (list length x pixels):

@@ -122,11 +122,9 @@ struct BackwardScratch {
 template <typename T, int TS, int kD, typename Sink>
 void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t item, const T* v_out,
                    const T* v_alpha, BackwardScratch<T, TS>& s, const Sink& sink) {
-  const int64_t tiles = a.tiles(), tx = a.tiles_x(), D = a.D, Dout = a.out_channels();
+  const int64_t D = a.D, Dout = a.out_channels();
   const bool depth = a.has_depth();
-  const int64_t image = item / tiles, t = item % tiles;
-  const int64_t x0 = (t % tx) * TS, y0 = (t / tx) * TS;
-  const int64_t tw = std::min<int64_t>(TS, a.width - x0), th = std::min<int64_t>(TS, a.height - y0);
+  const auto [image, x0, y0, tw, th] = a.tile_rect(item);
   const int64_t e0 = a.tile_offsets[item];
   TileList<T>& g = s.g;
   g.gather(a, ext, image, e0, a.range_end(item), x0, y0, tw, th);
@@ -144,9 +142,8 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
   s.kstart.assign(g.size + 1, 0);
   int64_t used = 0;
   const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
-  int64_t processed = 0;
-  for (; processed < g.size && s.st.live > 0; ++processed) {
-    const int64_t k = processed;
+  int64_t k = 0;
+  for (; k < g.size && s.st.live > 0; ++k) {
     s.kstart[k] = used;
     s.log.ensure(used + kHitCapacity<TS>);
     const HitArrays<T> hits = s.log.arrays().offset(used);
@@ -154,13 +151,13 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
     if (depth && a.expected_depth) {
       const T opk = g.op[k], zk = g.z[k];
       for (int64_t h = 0; h < nh; ++h) {
-        const T w = std::min(T(kAlphaMax), opk * hits.gauss[h]) * hits.trans[h];
+        const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
         s.accd[hits.p[h]] += double(w * zk);
       }
     }
     used += nh;
   }
-  for (int64_t k = processed; k <= g.size; ++k) s.kstart[k] = used;
+  for (; k <= g.size; ++k) s.kstart[k] = used;  // Gaussians after the tile went opaque: no hits
 
   // Per pixel: the expected-depth division's gradient, then
   // suffix_p = T_final (g . bg - g_alpha), the part of dL/dalpha_i common to every Gaussian i.
@@ -193,15 +190,14 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
   for (int64_t k = g.size - 1; k >= 0; --k) {
     const int64_t h0 = s.kstart[k], h1 = s.kstart[k + 1];
     TileGaussianGrad<T> v{0, 0, 0, 0, 0, 0, 0, s.vcol.data()};
+    std::fill(s.vcol.begin(), s.vcol.end(), T(0));
     if (h0 == h1) {
-      std::fill(s.vcol.begin(), s.vcol.end(), T(0));
       sink.gaussian(image, e0 + k, g.id[k], v);
       continue;
     }
     const T opk = g.op[k], zk = g.z[k];
     const T* ck = g.col[k];
     // Channels: dL/dw_i = g . c_i for every hit, and the colour gradient sum_p w_i g_p.
-    std::fill(s.vcol.begin(), s.vcol.end(), T(0));
     T vz = 0;
     const HitArrays<T> hits = s.log.arrays().offset(h0);
     const int64_t nh = h1 - h0;
@@ -210,9 +206,9 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
     T* vc = kD > 0 ? vloc : s.vcol.data();
     for (int64_t h = 0; h < nh; ++h) {
       const int64_t p = hits.p[h];
-      const T w = std::min(T(kAlphaMax), opk * hits.gauss[h]) * hits.trans[h];
+      const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
       const T* gp = v_out + s.pix[p] * Dout;
-      T gcol = (kD != 0 || D > 0) ? channels_dot_axpy<T, kD>(gp, ck, vc, w, D) : T(0);
+      T gcol = D > 0 ? channels_dot_axpy<T, kD>(gp, ck, vc, w, D) : T(0);
       if (depth) {
         gcol += s.gdep[p] * zk;
         vz += w * s.gdep[p];
@@ -234,7 +230,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
     for (int64_t h = 0; h < nh; ++h) {
       const int64_t p = hp[h];
       const T raw = opk * hg[h];
-      const T alpha = std::min(T(kAlphaMax), raw);
+      const T alpha = hit_alpha(opk, hg[h]);
       const T w = alpha * ht[h];
       const double gcd = double(gcs[h]);
       const double v_a = double(ht[h]) * gcd - suffix[p] / (1.0 - double(alpha));

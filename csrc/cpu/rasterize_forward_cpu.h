@@ -37,9 +37,9 @@ inline void topk_insert(T* kw, int32_t* kid, int32_t& count, int64_t K, T w, int
 template <typename T, int TS, int kD, typename ParallelFor>
 void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t K, T* out_colors,
                             T* out_alphas, int32_t* topk_ids, T* topk_weights, ParallelFor&& pf) {
-  const int64_t tx = a.tiles_x(), tiles = a.tiles(), D = a.D, Dout = a.out_channels();
+  const int64_t D = a.D, Dout = a.out_channels();
   const bool depth = a.has_depth();
-  pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
+  pf(a.I * a.tiles(), a.items_grain(), [&](int64_t begin, int64_t end) {
     TileList<T> g;
     TileState<T, TS> st;
     HitStorage<T> storage;
@@ -52,9 +52,7 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     const int64_t Dp = kD > 0 ? kD : (D + kBlock<T> - 1) / kBlock<T> * kBlock<T>;
     std::vector<T, AlignedAllocator<T>> acc(TS * TS * Dp), accd(TS * TS);
     for (int64_t item = begin; item < end; ++item) {
-      const int64_t image = item / tiles, t = item % tiles;
-      const int64_t x0 = (t % tx) * TS, y0 = (t / tx) * TS;
-      const int64_t tw = std::min<int64_t>(TS, a.width - x0), th = std::min<int64_t>(TS, a.height - y0);
+      const auto [image, x0, y0, tw, th] = a.tile_rect(item);
       g.gather(a, ext, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
       st.reset(tw, th);
       std::fill(acc.begin(), acc.begin() + (th * TS) * Dp, T(0));
@@ -76,8 +74,8 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
         const T* ck = g.col[k];
         for (int64_t h = 0; h < nh; ++h) {
           const int64_t p = hits.p[h];
-          const T w = std::min(T(kAlphaMax), opk * hits.gauss[h]) * hits.trans[h];
-          if (kD != 0 || D > 0) channels_axpy<T, kD>(acc.data() + p * Dp, ck, w, D);
+          const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
+          if (D > 0) channels_axpy<T, kD>(acc.data() + p * Dp, ck, w, D);
           if (depth) accd[p] += w * zk;
           if (K > 0) topk_insert(topk_weights + pix[p] * K, topk_ids + pix[p] * K, kcount[p], K, w, g.id[k]);
         }

@@ -69,6 +69,13 @@ struct TileState {
   T final_trans(int64_t p) const { return std::abs(trans[p]); }
 };
 
+// alpha of a hit from its exp(-sigma): the one clamp (SPEC §2) every consumer of a hit list applies
+// (blend_gaussian applies the same rule lane-wise), so forward and backward weights agree bit for bit.
+template <typename T>
+inline T hit_alpha(T opacity, T gauss) {
+  return std::min(T(kAlphaMax), opacity * gauss);
+}
+
 // Room a hit buffer needs for one blend_gaussian call: TS * TS hits plus the compaction's slack.
 template <int TS>
 constexpr int64_t kHitCapacity = TS * TS + 64;
