@@ -63,11 +63,15 @@ def _intersect_fake(means2d, conics, opacities, depths, radii, width, height, ti
     )
 
 
+def _render_channels(colors: Optional[Tensor], depths: Optional[Tensor]) -> int:
+    """Channels of a rasterize_to_pixels render: the colours' D, plus one when depths are given."""
+    return (colors.shape[-1] if colors is not None else 0) + (1 if depths is not None else 0)
+
+
 @torch.library.register_fake("geal_splat::rasterize_to_pixels")
 def _rasterize_fake(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height,
                     tile_size, topk, expected_depth):
-    I = means2d.shape[0]
-    D = (colors.shape[-1] if colors is not None else 0) + (1 if depths is not None else 0)
+    I, D = means2d.shape[0], _render_channels(colors, depths)
     return (
         means2d.new_empty((I, height, width, D)),
         means2d.new_empty((I, height, width, 1)),
@@ -127,8 +131,7 @@ def _rasterize_setup_context(ctx, inputs, output):
 def _rasterize_backward(ctx, v_colors, v_alphas, v_topk_ids, v_topk_weights):
     means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids = ctx.saved_tensors
     width, height, tile_size, expected_depth = ctx.settings
-    I = means2d.shape[0]
-    D = (colors.shape[-1] if colors is not None else 0) + (1 if depths is not None else 0)
+    I, D = means2d.shape[0], _render_channels(colors, depths)
     if v_colors is None:
         v_colors = means2d.new_zeros((I, height, width, D))
     if v_alphas is None:

@@ -10,14 +10,10 @@ from __future__ import annotations
 import math
 from typing import Optional, Tuple
 
-import torch
 from torch import Tensor
 
 from . import ops
 from ._validation import validate_rasterization_inputs
-
-ED_MIN_ALPHA = 1e-10  # expected depth divides by max(alpha, 1e-10) (inside the C++ kernel)
-
 
 def rasterization(
     means: Tensor,  # [..., N, 3]
