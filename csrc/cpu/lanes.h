@@ -133,6 +133,41 @@ template <typename T, int W>
 constexpr bool kAvx512Lanes = W * sizeof(T) == 32 || W * sizeof(T) == 64;
 #endif
 
+// v[i] = base[idx[i]] for the W indices at idx (int32 or int64): the per-pixel state a hit list
+// addresses. One gather instruction for 8 doubles with AVX-512.
+template <int W, typename Idx>
+inline typename Lanes<double, W>::V gather(const double* base, const Idx* idx) {
+  using L = Lanes<double, W>;
+#if defined(GEAL_SPLAT_AVX512_COMPRESS)
+  if constexpr (W == 8) {
+    __m512d g;
+    if constexpr (sizeof(Idx) == 4) g = _mm512_i32gather_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(idx)), base, 8);
+    else g = _mm512_i64gather_pd(_mm512_loadu_si512(idx), base, 8);
+    typename L::V v;
+    std::memcpy(&v, &g, sizeof(v));
+    return v;
+  }
+#endif
+  double a[W];
+  for (int i = 0; i < W; ++i) a[i] = base[idx[i]];
+  return L::load(a);
+}
+
+// base[idx[i]] = v[i], lanes in increasing order (a repeated index keeps the last lane's value).
+template <int W, typename Idx>
+inline void scatter(double* base, const Idx* idx, typename Lanes<double, W>::V v) {
+#if defined(GEAL_SPLAT_AVX512_COMPRESS)
+  if constexpr (W == 8) {
+    __m512d x;
+    std::memcpy(&x, &v, sizeof(x));
+    if constexpr (sizeof(Idx) == 4) _mm512_i32scatter_pd(base, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(idx)), x, 8);
+    else _mm512_i64scatter_pd(base, _mm512_loadu_si512(idx), x, 8);
+    return;
+  }
+#endif
+  for (int i = 0; i < W; ++i) base[idx[i]] = v[i];
+}
+
 // Whether any lane of m is true.
 template <typename T, int W>
 inline bool any_true(typename Lanes<T, W>::M m) {

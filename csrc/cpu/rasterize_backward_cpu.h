@@ -15,11 +15,13 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <cstring>
 #include <memory>
 #include <numeric>
 #include <vector>
 
 #include "cpu/channels.h"
+#include "cpu/lanes.h"
 #include "cpu/raster_args.h"
 #include "cpu/tile_list.h"
 #include "cpu/tile_traversal.h"
@@ -102,21 +104,87 @@ struct BufferSink {
   }
 };
 
+// The backward's per-hit geometry runs in vectors of this many doubles (one 64-byte register).
+constexpr int kGeomLanes = 8;
+// Each Gaussian's hits in the log are padded to a multiple of kGeomLanes with no-op hits: zero
+// weight at this pixel slot past the tile, whose suffix stays 0, so they contribute exactly 0.
+template <int TS>
+constexpr int kPadPixel = TS * TS;
+
 // Scratch of one thread, reused across its tiles.
 template <typename T, int TS>
 struct BackwardScratch {
   TileList<T> g;
   TileState<T, TS> st;
   HitStorage<T> log;
-  std::vector<int64_t> kstart;  // [list size + 1] first log entry of each Gaussian
+  std::vector<int64_t> kstart;  // [list size + 1] first log entry of each Gaussian (a multiple of kGeomLanes)
+  std::vector<int32_t> knum;    // [list size] its real hits (the rest up to the next start is padding)
   std::vector<T> vcol, gc;
   std::vector<int64_t> pix;
-  std::vector<double> suffix, accd;
+  std::vector<double> suffix, accd;  // suffix has one more slot, kPadPixel<TS>, that stays 0
   std::vector<T> gdep, va, vbg;
   explicit BackwardScratch(int64_t D)
-      : vcol(std::max<int64_t>(D, 1)), gc(TS * TS), pix(TS * TS), suffix(TS * TS), accd(TS * TS), gdep(TS * TS),
-        va(TS * TS), vbg(std::max<int64_t>(D, 1)) {}
+      : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes), pix(TS * TS), suffix(TS * TS + 1), accd(TS * TS),
+        gdep(TS * TS), va(TS * TS), vbg(std::max<int64_t>(D, 1)) {}
 };
+
+// The geometric part of one Gaussian's tile gradient, summed over its hits.
+struct GeometryGrad {
+  double vmx, vmy, vqa, vqb, vqc, vo;
+};
+
+// Walks one Gaussian's hits (padded to a multiple of kGeomLanes; see kPadPixel) given dL/dw_i per
+// hit (gc), in double vectors: alpha's gradient from the pixel's suffix sum (the terms of the
+// Gaussians behind it), then the suffix update, then sigma's chain to the mean, conic and opacity.
+// Every hit of one Gaussian is a different pixel, so a vector's gather and scatter of suffix never
+// collide (the padding lanes share one slot, but write back its 0). The weights are recomputed in
+// T exactly as the forward computed them.
+template <typename T, int TS>
+inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, const T* gc, int64_t padded, T opk, T mx, T my,
+                                      T qa, T qb, T qc, int64_t x0, int64_t y0, double* suffix) {
+  constexpr int G = kGeomLanes;
+  using LT = Lanes<T, G>;
+  using LD = Lanes<double, G>;
+  using VD = typename LD::V;
+  using Index = typename HitArrays<T>::Index;
+  constexpr int kShift = TS == 8 ? 3 : TS == 16 ? 4 : 5;
+  static_assert((1 << kShift) == TS, "tile sizes are 8, 16 or 32");
+  const double mxk = double(mx), myk = double(my), qak = double(qa), qbk = double(qb), qck = double(qc);
+  const VD zero = LD::broadcast(0.0);
+  const typename LT::V alpha_max = LT::broadcast(T(kAlphaMax));
+  VD vo = zero, vmx = zero, vmy = zero, vqa = zero, vqb = zero, vqc = zero;
+  for (int64_t h = 0; h < padded; h += G) {
+    const typename LT::V gt = LT::load(hits.gauss + h), tt = LT::load(hits.trans + h);
+    const typename LT::V raw = opk * gt;
+    const typename LT::V alpha = raw < alpha_max ? raw : alpha_max;  // hit_alpha, lane-wise
+    const typename LT::V w = alpha * tt;
+    const VD rawd = __builtin_convertvector(raw, VD), td = __builtin_convertvector(tt, VD);
+    const VD gd = __builtin_convertvector(gt, VD), wd = __builtin_convertvector(w, VD);
+    const VD ad = __builtin_convertvector(alpha, VD);
+    const VD gcd = __builtin_convertvector(LT::load(gc + h), VD);
+    const Index* idx = hits.p + h;
+    const VD suf = gather<G>(suffix, idx);
+    const VD v_a = td * gcd - suf / (1.0 - ad);
+    scatter<G>(suffix, idx, suf + gcd * wd);
+    // A clamped alpha does not depend on o or sigma (raw <= 0.99 in T, compared exactly in double).
+    const auto live = rawd <= double(T(kAlphaMax));
+    const VD v_sigma = live ? -v_a * rawd : zero;
+    vo += live ? v_a * gd : zero;
+    typename LT::M pi;
+    std::memcpy(&pi, idx, sizeof(pi));
+    const VD px = __builtin_convertvector(pi & Index(TS - 1), VD);
+    const VD py = __builtin_convertvector(pi >> kShift, VD);
+    const VD dx = mxk - (px + (double(x0) + 0.5));
+    const VD dy = myk - (py + (double(y0) + 0.5));
+    vmx += v_sigma * (qak * dx + qbk * dy);
+    vmy += v_sigma * (qbk * dx + qck * dy);
+    vqa += v_sigma * 0.5 * dx * dx;
+    vqb += v_sigma * dx * dy;
+    vqc += v_sigma * 0.5 * dy * dy;
+  }
+  return {horizontal_sum<double, G>(vmx), horizontal_sum<double, G>(vmy), horizontal_sum<double, G>(vqa),
+          horizontal_sum<double, G>(vqb), horizontal_sum<double, G>(vqc), horizontal_sum<double, G>(vo)};
+}
 
 // The backward of one (image, tile) item; hands every Gaussian's gradient to the sink.
 template <typename T, int TS, int kD, typename Sink>
@@ -140,6 +208,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
   // Replay, logging the hits of each Gaussian (grouped by Gaussian, in blend order).
   s.st.reset(tw, th);
   s.kstart.assign(g.size + 1, 0);
+  s.knum.assign(g.size, 0);
   int64_t used = 0;
   const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
   int64_t k = 0;
@@ -155,7 +224,14 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
         s.accd[hits.p[h]] += double(w * zk);
       }
     }
-    used += nh;
+    const int64_t padded = (nh + kGeomLanes - 1) / kGeomLanes * kGeomLanes;  // <= kHitCapacity<TS>
+    for (int64_t h = nh; h < padded; ++h) {
+      hits.p[h] = kPadPixel<TS>;
+      hits.gauss[h] = T(0);
+      hits.trans[h] = T(0);
+    }
+    s.knum[k] = int32_t(nh);
+    used += padded;
   }
   for (; k <= g.size; ++k) s.kstart[k] = used;  // Gaussians after the tile went opaque: no hits
 
@@ -188,10 +264,10 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
 
   // Back to front over the Gaussians.
   for (int64_t k = g.size - 1; k >= 0; --k) {
-    const int64_t h0 = s.kstart[k], h1 = s.kstart[k + 1];
+    const int64_t h0 = s.kstart[k], padded = s.kstart[k + 1] - h0, nh = s.knum[k];
     TileGaussianGrad<T> v{0, 0, 0, 0, 0, 0, 0, s.vcol.data()};
     std::fill(s.vcol.begin(), s.vcol.end(), T(0));
-    if (h0 == h1) {
+    if (nh == 0) {
       sink.gaussian(image, e0 + k, g.id[k], v);
       continue;
     }
@@ -200,7 +276,6 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
     // Channels: dL/dw_i = g . c_i for every hit, and the colour gradient sum_p w_i g_p.
     T vz = 0;
     const HitArrays<T> hits = s.log.arrays().offset(h0);
-    const int64_t nh = h1 - h0;
     // With a compile-time channel count the colour gradient lives in registers (vloc), not in memory.
     T vloc[kD > 0 ? kD : 1] = {};
     T* vc = kD > 0 ? vloc : s.vcol.data();
@@ -215,39 +290,12 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
       }
       s.gc[h] = gcol;
     }
+    for (int64_t h = nh; h < padded; ++h) s.gc[h] = T(0);
     if constexpr (kD > 0) std::copy(vloc, vloc + kD, s.vcol.begin());
-    // Geometry, in double: every hit of one Gaussian is a different pixel, so the suffix updates do
-    // not depend on each other and the loop vectorises.
-    const double mxk = double(g.mx[k]), myk = double(g.my[k]);
-    const double qak = double(g.qa[k]), qbk = double(g.qb[k]), qck = double(g.qc[k]);
-    double vo = 0, vmx = 0, vmy = 0, vqa = 0, vqb = 0, vqc = 0;
-    const T* __restrict gcs = s.gc.data();
-    const T* __restrict hg = hits.gauss;
-    const T* __restrict ht = hits.trans;
-    const typename HitArrays<T>::Index* __restrict hp = hits.p;
-    double* __restrict suffix = s.suffix.data();
-#pragma omp simd reduction(+ : vo, vmx, vmy, vqa, vqb, vqc)
-    for (int64_t h = 0; h < nh; ++h) {
-      const int64_t p = hp[h];
-      const T raw = opk * hg[h];
-      const T alpha = hit_alpha(opk, hg[h]);
-      const T w = alpha * ht[h];
-      const double gcd = double(gcs[h]);
-      const double v_a = double(ht[h]) * gcd - suffix[p] / (1.0 - double(alpha));
-      suffix[p] += gcd * double(w);
-      // A clamped alpha does not depend on o or sigma.
-      const double live = raw <= T(kAlphaMax) ? 1.0 : 0.0;
-      const double v_sigma = -v_a * double(raw) * live;
-      const double dx = mxk - (double(x0 + p % TS) + 0.5);
-      const double dy = myk - (double(y0 + p / TS) + 0.5);
-      vo += v_a * double(hg[h]) * live;
-      vmx += v_sigma * (qak * dx + qbk * dy);
-      vmy += v_sigma * (qbk * dx + qck * dy);
-      vqa += v_sigma * 0.5 * dx * dx;
-      vqb += v_sigma * dx * dy;
-      vqc += v_sigma * 0.5 * dy * dy;
-    }
-    v.vmx = vmx; v.vmy = vmy; v.vqa = vqa; v.vqb = vqb; v.vqc = vqc; v.vo = vo; v.vz = double(vz);
+    const GeometryGrad geo = hit_geometry_grad<T, TS>(hits, s.gc.data(), padded, opk, g.mx[k], g.my[k], g.qa[k],
+                                                      g.qb[k], g.qc[k], x0, y0, s.suffix.data());
+    v.vmx = geo.vmx; v.vmy = geo.vmy; v.vqa = geo.vqa; v.vqb = geo.vqb; v.vqc = geo.vqc; v.vo = geo.vo;
+    v.vz = double(vz);
     sink.gaussian(image, e0 + k, g.id[k], v);
   }
 }
