@@ -27,11 +27,13 @@ TORCH_LIBRARY(geal_splat, m) {
   m.def(
       "rasterize_to_pixels(Tensor means2d, Tensor conics, Tensor? colors, Tensor opacities, Tensor? depths, "
       "Tensor? backgrounds, Tensor tile_offsets, Tensor flat_ids, int width, int height, int tile_size, int topk, "
-      "bool expected_depth) -> (Tensor render_colors, Tensor render_alphas, Tensor topk_ids, Tensor topk_weights)");
+      "bool expected_depth, bool keep_hits) -> (Tensor render_colors, Tensor render_alphas, Tensor topk_ids, "
+      "Tensor topk_weights, Tensor hit_starts, Tensor hit_pixels, Tensor hit_values)");
   m.def(
       "rasterize_to_pixels_backward(Tensor means2d, Tensor conics, Tensor? colors, Tensor opacities, "
       "Tensor? depths, Tensor? backgrounds, Tensor tile_offsets, Tensor flat_ids, int width, int height, "
-      "int tile_size, bool expected_depth, Tensor v_render_colors, Tensor v_render_alphas) "
+      "int tile_size, bool expected_depth, Tensor v_render_colors, Tensor v_render_alphas, Tensor? hit_starts, "
+      "Tensor? hit_pixels, Tensor? hit_values) "
       "-> (Tensor v_means2d, Tensor v_conics, Tensor v_colors, Tensor v_opacities, Tensor v_depths, "
       "Tensor v_backgrounds)");
 }

@@ -10,6 +10,8 @@
 #include "cpu/rasterize_cpu.h"
 #include "large_alloc.h"
 
+#include <memory>
+
 namespace geal_splat {
 namespace {
 
@@ -127,11 +129,12 @@ cpu::RasterArgs<T> make_args(const Checked& c, int64_t width, int64_t height, in
 
 }  // namespace
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels(
-    const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
-    const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
-    const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
-    int64_t topk, bool expected_depth) {
+RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor& conics,
+                                     const c10::optional<at::Tensor>& colors, const at::Tensor& opacities,
+                                     const c10::optional<at::Tensor>& depths,
+                                     const c10::optional<at::Tensor>& backgrounds, const at::Tensor& tile_offsets,
+                                     const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
+                                     int64_t topk, bool expected_depth, bool keep_hits) {
   const Checked c = check_raster_inputs(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
                                         width, height, tile_size, true);
   TORCH_CHECK(topk >= 0, "topk must be >= 0, got ", topk);
@@ -140,22 +143,60 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels(
   at::Tensor out_alphas = at::empty({c.I, height, width, 1}, opts);
   at::Tensor topk_ids = empty_large({c.I, height, width, topk}, opts.dtype(at::kInt));
   at::Tensor topk_weights = empty_large({c.I, height, width, topk}, opts);
+  at::Tensor hit_starts = at::empty({keep_hits ? c.M + 1 : 0}, opts.dtype(at::kLong));
+  at::Tensor hit_pixels, hit_values;
   AT_DISPATCH_FLOATING_TYPES(c.means2d.scalar_type(), "rasterize_to_pixels", [&] {
     const auto a = make_args<scalar_t>(c, width, height, tile_size, expected_depth);
+    using Builder = cpu::HitLogBuilder<scalar_t>;
+    std::unique_ptr<Builder> log;
+    // A batch whose log would overflow anyway (most intersections blend several pixels) replays at
+    // once instead of logging its first part for nothing.
+    const int64_t max_hits = Builder::kMaxCachedHits * at::get_num_threads();
+    if (keep_hits && c.M <= max_hits / 4) log = std::make_unique<Builder>(a, hit_starts.data_ptr<int64_t>(), max_hits);
     cpu::rasterize_forward(a, topk, out_colors.data_ptr<scalar_t>(), out_alphas.data_ptr<scalar_t>(),
                            topk > 0 ? topk_ids.data_ptr<int32_t>() : nullptr,
-                           topk > 0 ? topk_weights.data_ptr<scalar_t>() : nullptr, AtParallelFor{});
+                           topk > 0 ? topk_weights.data_ptr<scalar_t>() : nullptr, AtParallelFor{}, log.get());
+    if (log && !log->overflowed()) {
+      hit_pixels = at::empty({log->total()}, opts.dtype(at::kShort));
+      hit_values = at::empty({2, log->total()}, opts);
+      log->write(hit_pixels.data_ptr<int16_t>(), hit_values.data_ptr<scalar_t>(),
+                 hit_values.data_ptr<scalar_t>() + log->total(), AtParallelFor{});
+    } else {
+      hit_starts = at::empty({0}, opts.dtype(at::kLong));  // none kept: the backward replays
+    }
   });
-  return {out_colors, out_alphas, topk_ids, topk_weights};
+  if (!hit_pixels.defined()) {
+    hit_pixels = at::empty({0}, opts.dtype(at::kShort));
+    hit_values = at::empty({2, 0}, opts);
+  }
+  return {out_colors, out_alphas, topk_ids, topk_weights, hit_starts, hit_pixels, hit_values};
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels_backward(
     const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
     const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
     const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
-    bool expected_depth, const at::Tensor& v_render_colors, const at::Tensor& v_render_alphas) {
+    bool expected_depth, const at::Tensor& v_render_colors, const at::Tensor& v_render_alphas,
+    const c10::optional<at::Tensor>& hit_starts, const c10::optional<at::Tensor>& hit_pixels,
+    const c10::optional<at::Tensor>& hit_values) {
   const Checked c = check_raster_inputs(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
                                         width, height, tile_size, false);
+  // The forward's hit log, when it kept one (hit_starts has M + 1 values); otherwise a replay.
+  const bool has_log = hit_starts.has_value() && hit_starts->defined() && hit_starts->numel() > 0;
+  at::Tensor log_starts, log_pixels, log_values;
+  if (has_log) {
+    TORCH_CHECK(hit_pixels.has_value() && hit_pixels->defined() && hit_values.has_value() && hit_values->defined(),
+                "hit_pixels and hit_values must be given with hit_starts");
+    TORCH_CHECK(hit_starts->device().is_cpu() && hit_starts->scalar_type() == at::kLong && hit_starts->dim() == 1,
+                "hit_starts must be a 1-D CPU int64 tensor");
+    TORCH_CHECK(hit_pixels->device().is_cpu() && hit_pixels->scalar_type() == at::kShort && hit_pixels->dim() == 1,
+                "hit_pixels must be a 1-D CPU int16 tensor");
+    check_cpu_float(*hit_values, "hit_values", c.means2d.scalar_type());
+    check_shape(*hit_values, "hit_values", {2, hit_pixels->size(0)});
+    log_starts = hit_starts->contiguous();
+    log_pixels = hit_pixels->contiguous();
+    log_values = hit_values->contiguous();
+  }
   const auto dtype = c.means2d.scalar_type();
   check_cpu_float(v_render_colors, "v_render_colors", dtype);
   check_cpu_float(v_render_alphas, "v_render_alphas", dtype);
@@ -177,8 +218,16 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
     g.v_opacities = v_opac.data_ptr<scalar_t>();
     g.v_depths = c.depths.defined() ? v_depths.data_ptr<scalar_t>() : nullptr;
     g.v_backgrounds = c.backgrounds.defined() ? v_bg.data_ptr<scalar_t>() : nullptr;
+    cpu::HitLogView<scalar_t> log;
+    if (has_log) {
+      const int64_t H = log_pixels.size(0);
+      log = {log_starts.data_ptr<int64_t>(), log_pixels.data_ptr<int16_t>(), log_values.data_ptr<scalar_t>(),
+             log_values.data_ptr<scalar_t>() + H};
+      TORCH_CHECK(cpu::hit_log_is_valid(a, log, log_starts.numel(), H),
+                  "hit_starts / hit_pixels do not match tile_offsets and flat_ids (pass the forward's own log)");
+    }
     cpu::rasterize_backward(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(), g, at::get_num_threads(),
-                            AtParallelFor{});
+                            AtParallelFor{}, has_log ? &log : nullptr);
   });
   return {v_means2d, v_conics, v_colors, v_opac, v_depths, v_bg};
 }

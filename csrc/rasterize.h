@@ -18,22 +18,31 @@ namespace geal_splat {
 //   backgrounds [I, D]  optional (needs colors), added as T_final * background
 //   tile_offsets int64 [I, tiles_y, tiles_x], flat_ids int32 [M]: from intersect_tiles
 //   topk: number of largest contributors alpha_i T_i to report per pixel (0: none)
+//   keep_hits: keep the hit log (cpu/hit_log.h) for the backward, which then skips its replay;
+//              dropped (empty outputs) when it would exceed HitLogBuilder::kMaxCachedHits per thread
 // Returns render_colors [I, H, W, D'] (D' = D + 1 with depths, D without), render_alphas
-// [I, H, W, 1] (1 - T_final), topk_ids int32 [I, H, W, K] (Gaussian index n, -1 where empty) and
-// topk_weights [I, H, W, K] (decreasing, ties keep the front-most, 0 where empty); K = topk.
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels(
-    const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
-    const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
-    const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
-    int64_t topk, bool expected_depth);
+// [I, H, W, 1] (1 - T_final), topk_ids int32 [I, H, W, K] (Gaussian index n, -1 where empty),
+// topk_weights [I, H, W, K] (decreasing, ties keep the front-most, 0 where empty; K = topk), and
+// the hit log: hit_starts int64 [M + 1], hit_pixels int16 [Hits], hit_values [2, Hits]
+// (exp(-sigma), T_i), or [0], [0], [2, 0] when none is kept.
+using RasterizeOutputs = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
+RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor& conics,
+                                     const c10::optional<at::Tensor>& colors, const at::Tensor& opacities,
+                                     const c10::optional<at::Tensor>& depths,
+                                     const c10::optional<at::Tensor>& backgrounds, const at::Tensor& tile_offsets,
+                                     const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
+                                     int64_t topk, bool expected_depth, bool keep_hits);
 
-// Backward for cotangents v_render_colors [I, H, W, D'] and v_render_alphas [I, H, W, 1].
+// Backward for cotangents v_render_colors [I, H, W, D'] and v_render_alphas [I, H, W, 1], with the
+// forward's hit log when it kept one (checked against the tile lists), else by replaying the blend.
 // Returns v_means2d [I,N,2], v_conics [I,N,3], v_colors [Jc,N,D] ([0] without colors),
 // v_opacities [Jo,N], v_depths [I,N] ([0] without depths) and v_backgrounds [I,D] ([0] without).
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels_backward(
     const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
     const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
     const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
-    bool expected_depth, const at::Tensor& v_render_colors, const at::Tensor& v_render_alphas);
+    bool expected_depth, const at::Tensor& v_render_colors, const at::Tensor& v_render_alphas,
+    const c10::optional<at::Tensor>& hit_starts, const c10::optional<at::Tensor>& hit_pixels,
+    const c10::optional<at::Tensor>& hit_values);
 
 }  // namespace geal_splat

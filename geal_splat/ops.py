@@ -70,19 +70,27 @@ def _render_channels(colors: Optional[Tensor], depths: Optional[Tensor]) -> int:
 
 @torch.library.register_fake("geal_splat::rasterize_to_pixels")
 def _rasterize_fake(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height,
-                    tile_size, topk, expected_depth):
+                    tile_size, topk, expected_depth, keep_hits):
     I, D = means2d.shape[0], _render_channels(colors, depths)
+    # The hit log's length is data dependent, and so is whether it was kept (M + 1 starts, or 0).
+    ctx = torch.library.get_ctx()
+    n_starts = ctx.new_dynamic_size() if keep_hits else 0
+    n_hits = ctx.new_dynamic_size() if keep_hits else 0
     return (
         means2d.new_empty((I, height, width, D)),
         means2d.new_empty((I, height, width, 1)),
         means2d.new_empty((I, height, width, topk), dtype=torch.int32),
         means2d.new_empty((I, height, width, topk)),
+        means2d.new_empty((n_starts,), dtype=torch.int64),
+        means2d.new_empty((n_hits,), dtype=torch.int16),
+        means2d.new_empty((2, n_hits)),
     )
 
 
 @torch.library.register_fake("geal_splat::rasterize_to_pixels_backward")
 def _rasterize_backward_fake(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width,
-                             height, tile_size, expected_depth, v_render_colors, v_render_alphas):
+                             height, tile_size, expected_depth, v_render_colors, v_render_alphas, hit_starts,
+                             hit_pixels, hit_values):
     def like(x):  # the kernel returns a fresh [0] tensor for each absent input
         return torch.empty_like(x) if x is not None else means2d.new_empty((0,))
 
@@ -123,13 +131,18 @@ torch.library.register_autograd(
 
 def _rasterize_setup_context(ctx, inputs, output):
     (means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height, tile_size, topk,
-     expected_depth) = inputs
-    ctx.save_for_backward(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids)
+     expected_depth, keep_hits) = inputs
+    _, _, _, topk_weights, hit_starts, hit_pixels, hit_values = output
+    ctx.mark_non_differentiable(topk_weights, hit_values)
+    ctx.save_for_backward(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, hit_starts,
+                          hit_pixels, hit_values)
     ctx.settings = (width, height, tile_size, expected_depth)
 
 
-def _rasterize_backward(ctx, v_colors, v_alphas, v_topk_ids, v_topk_weights):
-    means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids = ctx.saved_tensors
+def _rasterize_backward(ctx, v_colors, v_alphas, v_topk_ids, v_topk_weights, v_hit_starts, v_hit_pixels,
+                        v_hit_values):
+    (means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, hit_starts, hit_pixels,
+     hit_values) = ctx.saved_tensors
     width, height, tile_size, expected_depth = ctx.settings
     I, D = means2d.shape[0], _render_channels(colors, depths)
     if v_colors is None:
@@ -138,10 +151,10 @@ def _rasterize_backward(ctx, v_colors, v_alphas, v_topk_ids, v_topk_weights):
         v_alphas = means2d.new_zeros((I, height, width, 1))
     g_means2d, g_conics, g_colors, g_opacities, g_depths, g_backgrounds = _ops.rasterize_to_pixels_backward(
         means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
-        expected_depth, v_colors, v_alphas)
+        expected_depth, v_colors, v_alphas, hit_starts, hit_pixels, hit_values)
     return (g_means2d, g_conics, g_colors if colors is not None else None, g_opacities,
             g_depths if depths is not None else None, g_backgrounds if backgrounds is not None else None,
-            None, None, None, None, None, None, None)
+            None, None, None, None, None, None, None, None)
 
 
 torch.library.register_autograd(
@@ -247,5 +260,9 @@ def rasterize_to_pixels(
         render_colors [I, H, W, D(+1)], render_alphas [I, H, W, 1], topk_ids int32 [I, H, W, K]
         (-1 where empty) and topk_weights [I, H, W, K] (decreasing; not differentiable).
     """
-    return _ops.rasterize_to_pixels(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
-                                    int(width), int(height), int(tile_size), int(topk), bool(expected_depth))
+    # The hit log only pays off when a backward will read it.
+    keep_hits = torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (means2d, conics, colors, opacities, depths, backgrounds))
+    out = _ops.rasterize_to_pixels(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
+                                   int(width), int(height), int(tile_size), int(topk), bool(expected_depth), keep_hits)
+    return out[:4]

@@ -1,8 +1,9 @@
 // Backward of the compositing (rasterize_forward_cpu.h). Torch-free templates on raw pointers.
 //
-// Each tile replays the forward exactly (the same out-of-line blend_gaussian, so the same skips,
-// stops and transmittances bit for bit: nothing is recovered by dividing T by 1 - alpha), logging
-// every hit with its T_i, then walks the hits back to front with per-pixel suffix sums in double.
+// Each tile gets every hit with its T_i either from the forward's hit log (hit_log.h) or by
+// replaying the forward exactly (the same out-of-line blend_gaussian, so the same skips, stops and
+// transmittances bit for bit: nothing is recovered by dividing T by 1 - alpha), then walks the hits
+// back to front with per-pixel suffix sums in double.
 //
 // Where the per-Gaussian sums go, in a fixed order either way (so the result does not depend on the
 // thread count, and both ways give the same bits):
@@ -21,6 +22,7 @@
 #include <vector>
 
 #include "cpu/channels.h"
+#include "cpu/hit_log.h"
 #include "cpu/lanes.h"
 #include "cpu/raster_args.h"
 #include "cpu/tile_list.h"
@@ -122,10 +124,10 @@ struct BackwardScratch {
   std::vector<T> vcol, gc;
   std::vector<int64_t> pix;
   std::vector<double> suffix, accd;  // suffix has one more slot, kPadPixel<TS>, that stays 0
-  std::vector<T> gdep, va, vbg;
+  std::vector<T> gdep, va, vbg, ftrans;
   explicit BackwardScratch(int64_t D)
       : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes), pix(TS * TS), suffix(TS * TS + 1), accd(TS * TS),
-        gdep(TS * TS), va(TS * TS), vbg(std::max<int64_t>(D, 1)) {}
+        gdep(TS * TS), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS) {}
 };
 
 // The geometric part of one Gaussian's tile gradient, summed over its hits.
@@ -188,8 +190,8 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, const T* gc, int
 
 // The backward of one (image, tile) item; hands every Gaussian's gradient to the sink.
 template <typename T, int TS, int kD, typename Sink>
-void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t item, const T* v_out,
-                   const T* v_alpha, BackwardScratch<T, TS>& s, const Sink& sink) {
+void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const HitLogView<T>* log, int64_t item,
+                   const T* v_out, const T* v_alpha, BackwardScratch<T, TS>& s, const Sink& sink) {
   const int64_t D = a.D, Dout = a.out_channels();
   const bool depth = a.has_depth();
   const auto [image, x0, y0, tw, th] = a.tile_rect(item);
@@ -205,18 +207,12 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
       s.accd[p] = 0;
     }
 
-  // Replay, logging the hits of each Gaussian (grouped by Gaussian, in blend order).
-  s.st.reset(tw, th);
+  // The hits of each Gaussian, grouped by Gaussian in blend order, each group padded to whole
+  // geometry vectors; with them the expected depth's sum and each pixel's final transmittance.
   s.kstart.assign(g.size + 1, 0);
   s.knum.assign(g.size, 0);
   int64_t used = 0;
-  const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
-  int64_t k = 0;
-  for (; k < g.size && s.st.live > 0; ++k) {
-    s.kstart[k] = used;
-    s.log.ensure(used + kHitCapacity<TS>);
-    const HitArrays<T> hits = s.log.arrays().offset(used);
-    const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits);
+  auto close_group = [&](int64_t k, const HitArrays<T>& hits, int64_t nh) {
     if (depth && a.expected_depth) {
       const T opk = g.op[k], zk = g.z[k];
       for (int64_t h = 0; h < nh; ++h) {
@@ -230,10 +226,43 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
       hits.gauss[h] = T(0);
       hits.trans[h] = T(0);
     }
+    s.kstart[k] = used;
     s.knum[k] = int32_t(nh);
     used += padded;
+  };
+  if (log) {
+    // From the forward's log; the final transmittance is the last hit's T_i (1 - alpha_i), the
+    // very product the blend stored (a pixel that stopped kept the T of its last hit).
+    std::fill(s.ftrans.begin(), s.ftrans.end(), T(1));
+    for (int64_t k = 0; k < g.size; ++k) {
+      const int64_t h0 = log->entry_start[e0 + k], nh = log->entry_start[e0 + k + 1] - h0;
+      s.log.ensure(used + kHitCapacity<TS>, used);
+      const HitArrays<T> hits = s.log.arrays().offset(used);
+      const T opk = g.op[k];
+      for (int64_t h = 0; h < nh; ++h) {
+        const int64_t p = log->pixel[h0 + h];
+        const T gauss = log->gauss[h0 + h], trans = log->trans[h0 + h];
+        hits.p[h] = typename HitArrays<T>::Index(p);
+        hits.gauss[h] = gauss;
+        hits.trans[h] = trans;
+        s.ftrans[p] = trans * (T(1) - hit_alpha(opk, gauss));
+      }
+      close_group(k, hits, nh);
+    }
+    s.kstart[g.size] = used;
+  } else {
+    // Replay the forward (the same blend_gaussian, so the same T_i bit for bit).
+    s.st.reset(tw, th);
+    const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
+    int64_t k = 0;
+    for (; k < g.size && s.st.live > 0; ++k) {
+      s.log.ensure(used + kHitCapacity<TS>, used);
+      const HitArrays<T> hits = s.log.arrays().offset(used);
+      close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits));
+    }
+    for (; k <= g.size; ++k) s.kstart[k] = used;  // Gaussians after the tile went opaque: no hits
+    for (int64_t p = 0; p < TS * TS; ++p) s.ftrans[p] = s.st.final_trans(p);
   }
-  for (; k <= g.size; ++k) s.kstart[k] = used;  // Gaussians after the tile went opaque: no hits
 
   // Per pixel: the expected-depth division's gradient, then
   // suffix_p = T_final (g . bg - g_alpha), the part of dL/dalpha_i common to every Gaussian i.
@@ -242,7 +271,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_
   for (int64_t ly = 0; ly < th; ++ly)
     for (int64_t lx = 0; lx < tw; ++lx) {
       const int64_t p = ly * TS + lx;
-      const T trans = s.st.final_trans(p);
+      const T trans = s.ftrans[p];
       if (depth && a.expected_depth) {
         // out = depth_sum / max(alpha, eps) with alpha = 1 - T: d/d depth_sum and d/d alpha.
         const T alpha = T(1) - trans, denom = std::max(alpha, T(kExpectedDepthMinAlpha));
@@ -351,13 +380,16 @@ inline int64_t images_per_unit(const RasterArgs<T>& a) {
 }
 
 // v_out [I,H,W,D(+1)], v_alpha [I,H,W]; `threads` is the parallel loop's thread count (it only
-// chooses between the direct and the buffered way, which give the same bits).
+// chooses between the direct and the buffered way, which give the same bits). With the forward's
+// hit log (checked by hit_log_is_valid) the tiles read their hits from it; without, they replay the
+// blend. Both give the same bits.
 template <typename T, typename ParallelFor>
 void rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const RasterGrads<T>& out,
-                        int64_t threads, ParallelFor&& pf) {
+                        int64_t threads, ParallelFor&& pf, const HitLogView<T>* log = nullptr) {
   if (a.I == 0) return;
   GaussianExtents<T> ext;
-  ext.compute(a, pf);
+  if (!log) ext.compute(a, pf);
+  const GaussianExtents<T>* extents = log ? nullptr : &ext;
   const int64_t tiles = a.tiles(), per_unit = images_per_unit(a), units = a.I / per_unit;
   const bool direct = threads <= 1 || units >= 4 * threads;
   dispatch_tile_size(a.tile_size, [&]<int TS>() {
@@ -368,14 +400,15 @@ void rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
         pf(units, grain, [&](int64_t begin, int64_t end) {
           BackwardScratch<T, TS> s(a.D);
           for (int64_t item = begin * per_unit * tiles; item < end * per_unit * tiles; ++item)
-            backward_tile<T, TS, kD>(a, ext, item, v_out, v_alpha, s, sink);
+            backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink);
         });
       } else {
         EntryBuffers<T> buf(a, out.v_backgrounds != nullptr);
         const BufferSink<T> sink{a, buf};
         pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
           BackwardScratch<T, TS> s(a.D);
-          for (int64_t item = begin; item < end; ++item) backward_tile<T, TS, kD>(a, ext, item, v_out, v_alpha, s, sink);
+          for (int64_t item = begin; item < end; ++item)
+            backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink);
         });
         reduce_entry_buffers(a, buf, out, pf);
       }

@@ -11,6 +11,7 @@
 
 #include "cpu/aligned_allocator.h"
 #include "cpu/channels.h"
+#include "cpu/hit_log.h"
 #include "cpu/raster_args.h"
 #include "cpu/tile_list.h"
 #include "cpu/tile_traversal.h"
@@ -36,7 +37,8 @@ inline void topk_insert(T* kw, int32_t* kid, int32_t& count, int64_t K, T w, int
 // One tile size (TS) and channel count class (kD, see channels.h) of the forward.
 template <typename T, int TS, int kD, typename ParallelFor>
 void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t K, T* out_colors,
-                            T* out_alphas, int32_t* topk_ids, T* topk_weights, ParallelFor&& pf) {
+                            T* out_alphas, int32_t* topk_ids, T* topk_weights, HitLogBuilder<T>* log,
+                            ParallelFor&& pf) {
   const int64_t D = a.D, Dout = a.out_channels();
   const bool depth = a.has_depth();
   pf(a.I * a.tiles(), a.items_grain(), [&](int64_t begin, int64_t end) {
@@ -44,7 +46,9 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     TileState<T, TS> st;
     HitStorage<T> storage;
     storage.ensure(kHitCapacity<TS>);
-    const HitArrays<T> hits = storage.arrays();
+    // With a log, the blend writes its hits straight into the chunk's log (entry starts relative
+    // to the chunk), and the channels read them from there.
+    typename HitLogBuilder<T>::Chunk* chunk = log ? log->open(begin) : nullptr;
     std::vector<int32_t> kcount(TS * TS);
     std::vector<int64_t> pix(TS * TS);
     // Tile-local accumulator [TS * TS, Dp] with 64-byte rows: the image rows of a wide render are
@@ -53,7 +57,7 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     std::vector<T, AlignedAllocator<T>> acc(TS * TS * Dp), accd(TS * TS);
     for (int64_t item = begin; item < end; ++item) {
       const auto [image, x0, y0, tw, th] = a.tile_rect(item);
-      g.gather(a, ext, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
+      g.gather(a, &ext, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
       st.reset(tw, th);
       std::fill(acc.begin(), acc.begin() + (th * TS) * Dp, T(0));
       std::fill(accd.begin(), accd.end(), T(0));
@@ -68,8 +72,18 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
           }
         }
       const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
-      for (int64_t k = 0; k < g.size && st.live > 0; ++k) {
+      const int64_t e0 = a.tile_offsets[item];
+      const int64_t item_hits0 = chunk ? chunk->size : 0;
+      int64_t k = 0;
+      for (; k < g.size && st.live > 0; ++k) {
+        HitArrays<T> hits = storage.arrays();
+        if (chunk) {
+          chunk->hits->ensure(chunk->size + kHitCapacity<TS>, chunk->size);
+          hits = chunk->hits->arrays().offset(chunk->size);
+          log->entry_start()[e0 + k] = chunk->size;
+        }
         const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, st, hits);
+        if (chunk) chunk->size += nh;
         const T opk = g.op[k], zk = g.z[k];
         const T* ck = g.col[k];
         for (int64_t h = 0; h < nh; ++h) {
@@ -79,6 +93,10 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
           if (depth) accd[p] += w * zk;
           if (K > 0) topk_insert(topk_weights + pix[p] * K, topk_ids + pix[p] * K, kcount[p], K, w, g.id[k]);
         }
+      }
+      if (chunk) {
+        for (; k < g.size; ++k) log->entry_start()[e0 + k] = chunk->size;  // after the tile went opaque
+        if (!log->add(chunk->size - item_hits0)) chunk = nullptr;
       }
       const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
       for (int64_t ly = 0; ly < th; ++ly)
@@ -101,15 +119,16 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
 
 // Forward outputs: out_colors [I,H,W,D(+1)], out_alphas [I,H,W], and when K > 0 topk_ids [I,H,W,K]
 // (int32 Gaussian index, -1 where empty) and topk_weights [I,H,W,K] (alpha_i T_i, decreasing,
-// ties keep the front-most, 0 where empty).
+// ties keep the front-most, 0 where empty). With a log builder, the hits are collected for the
+// backward (the caller allocates and calls log->write() afterwards unless it overflowed).
 template <typename T, typename ParallelFor>
 void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_alphas, int32_t* topk_ids,
-                       T* topk_weights, ParallelFor&& pf) {
+                       T* topk_weights, ParallelFor&& pf, HitLogBuilder<T>* log = nullptr) {
   GaussianExtents<T> ext;
   ext.compute(a, pf);
   dispatch_tile_size(a.tile_size, [&]<int TS>() {
     dispatch_channels(a.D, [&]<int kD>() {
-      rasterize_forward_impl<T, TS, kD>(a, ext, K, out_colors, out_alphas, topk_ids, topk_weights, pf);
+      rasterize_forward_impl<T, TS, kD>(a, ext, K, out_colors, out_alphas, topk_ids, topk_weights, log, pf);
     });
   });
 }

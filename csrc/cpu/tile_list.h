@@ -50,7 +50,9 @@ struct TileList {
   std::vector<int32_t> bx0, bx1, by0, by1;
   int64_t size = 0;
 
-  void gather(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t image, int64_t begin, int64_t end,
+  // Entries [begin, end) of flat_ids, all in `image`. Without extents (a backward reading the
+  // forward's hit log needs no blend), thr and the boxes are left unset.
+  void gather(const RasterArgs<T>& a, const GaussianExtents<T>* ext, int64_t image, int64_t begin, int64_t end,
               int64_t tx0, int64_t ty0, int64_t tw, int64_t th) {
     size = end - begin;
     for (auto* v : {&mx, &my, &qa, &qb, &qc, &op, &thr, &z}) v->resize(size);
@@ -69,12 +71,13 @@ struct TileList {
       qb[k] = a.conics[in * 3 + 1];
       qc[k] = a.conics[in * 3 + 2];
       op[k] = opac[n];
-      thr[k] = ext.thr[in];
       z[k] = dep ? dep[n] : T(0);
       col[k] = colors ? colors + n * a.D : nullptr;
+      if (!ext) continue;
+      thr[k] = ext->thr[in];
       int64_t x0, x1, y0, y1;
-      if (ext.rx[in] >= 0 && pixel_range(mx[k], ext.rx[in], tx0, tx0 + tw - 1, x0, x1) &&
-          pixel_range(my[k], ext.ry[in], ty0, ty0 + th - 1, y0, y1)) {
+      if (ext->rx[in] >= 0 && pixel_range(mx[k], ext->rx[in], tx0, tx0 + tw - 1, x0, x1) &&
+          pixel_range(my[k], ext->ry[in], ty0, ty0 + th - 1, y0, y1)) {
         bx0[k] = int32_t(x0 - tx0); bx1[k] = int32_t(x1 - tx0);
         by0[k] = int32_t(y0 - ty0); by1[k] = int32_t(y1 - ty0);
       } else {

@@ -11,6 +11,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
+#include <memory>
 #include <vector>
 
 #include "cpu/constants.h"
@@ -38,19 +40,31 @@ struct HitArrays {
   HitArrays offset(int64_t h) const { return {p + h, gauss + h, trans + h}; }
 };
 
-// Owned storage for hit arrays, grown on demand.
+// Owned storage for hit arrays, grown on demand (geometrically; growth keeps the first `keep`
+// elements, and new room is left uninitialised: every hit is written before it is read).
 template <typename T>
 struct HitStorage {
-  std::vector<typename LaneInt<T>::type> p;
-  std::vector<T> gauss, trans;
-  void ensure(int64_t n) {
-    if (int64_t(p.size()) >= n) return;
-    const int64_t m = std::max<int64_t>(n, 2 * int64_t(p.size()));
-    p.resize(m);
-    gauss.resize(m);
-    trans.resize(m);
+  using Index = typename LaneInt<T>::type;
+  std::unique_ptr<Index[]> p;
+  std::unique_ptr<T[]> gauss, trans;
+  int64_t capacity = 0;
+  void ensure(int64_t n, int64_t keep = 0) {
+    if (capacity >= n) return;
+    const int64_t m = std::max<int64_t>(n, 2 * capacity);
+    grow(p, m, keep);
+    grow(gauss, m, keep);
+    grow(trans, m, keep);
+    capacity = m;
   }
-  HitArrays<T> arrays() { return {p.data(), gauss.data(), trans.data()}; }
+  HitArrays<T> arrays() { return {p.get(), gauss.get(), trans.get()}; }
+
+ private:
+  template <typename U>
+  static void grow(std::unique_ptr<U[]>& v, int64_t m, int64_t keep) {
+    std::unique_ptr<U[]> w(new U[m]);
+    if (keep > 0) std::memcpy(w.get(), v.get(), sizeof(U) * keep);
+    v = std::move(w);
+  }
 };
 
 // Transmittance of the pixels of a TS x TS tile (row stride TS). The sign is the stop flag: a pixel

@@ -397,13 +397,13 @@ void test_thread_independence() {
   for (auto& x : ga) x = U(rng);
   // threads = 1 sums in place (direct), threads > 1 with one image goes through the
   // per-intersection buffers: both must give the same bits.
-  auto run = [&](auto pf, int64_t threads, bool want_bg) {
+  auto run = [&](auto pf, int64_t threads, bool want_bg, const HitLogView<double>* log = nullptr) {
     std::vector<double> out(s.N * 2 + s.N * 3 + s.N * s.D + s.N + s.D, 0.0);
     double* p = out.data();
     RasterGrads<double> grads;
     grads.v_means2d = p; grads.v_conics = p + s.N * 2; grads.v_colors = p + s.N * 5;
     grads.v_opacities = p + s.N * (5 + s.D); grads.v_backgrounds = want_bg ? p + s.N * (6 + s.D) : nullptr;
-    rasterize_backward(a, g.data(), ga.data(), grads, threads, pf);
+    rasterize_backward(a, g.data(), ga.data(), grads, threads, pf, log);
     return out;
   };
   for (bool want_bg : {true, false}) {
@@ -411,6 +411,38 @@ void test_thread_independence() {
     const auto b2 = run(ThreadsFor{2}, 2, want_bg);
     const auto b3 = run(ThreadsFor{3}, 3, want_bg);
     EXPECT(b1 == b2 && b1 == b3, "backward differs between thread counts / direct and buffered sums");
+  }
+  // The forward's hit log (collected by 1 or 3 threads, i.e. one chunk or several) gives the
+  // replay's gradients bit for bit; a log over its budget is dropped.
+  {
+    std::vector<double> fc(P * s.D), fa(P);
+    auto forward_log = [&](auto pf, int64_t max_hits, std::vector<int64_t>& starts, std::vector<int16_t>& pixel,
+                           std::vector<double>& values) {
+      starts.assign(a.M + 1, -1);
+      HitLogBuilder<double> builder(a, starts.data(), max_hits);
+      rasterize_forward(a, 0, fc.data(), fa.data(), nullptr, static_cast<double*>(nullptr), pf, &builder);
+      if (builder.overflowed()) return false;
+      pixel.assign(builder.total(), -1);
+      values.assign(2 * builder.total(), -1.0);
+      builder.write(pixel.data(), values.data(), values.data() + builder.total(), pf);
+      return true;
+    };
+    std::vector<int64_t> st1, st3;
+    std::vector<int16_t> px1, px3;
+    std::vector<double> v1, v3;
+    EXPECT(forward_log(SerialFor{}, int64_t(1) << 30, st1, px1, v1), "hit log overflowed");
+    EXPECT(forward_log(ThreadsFor{3}, int64_t(1) << 30, st3, px3, v3), "hit log overflowed");
+    EXPECT(st1 == st3 && px1 == px3 && v1 == v3, "hit log differs between thread counts");
+    EXPECT(!px1.empty(), "hit log is empty");
+    const HitLogView<double> log{st1.data(), px1.data(), v1.data(), v1.data() + px1.size()};
+    EXPECT(hit_log_is_valid(a, log, a.M + 1, int64_t(px1.size())), "hit log fails its own check");
+    EXPECT(!hit_log_is_valid(a, log, a.M, int64_t(px1.size())), "a short hit_starts passes the check");
+    for (bool want_bg : {true, false}) {
+      const auto replay = run(SerialFor{}, 1, want_bg);
+      EXPECT(run(SerialFor{}, 1, want_bg, &log) == replay, "backward from the hit log differs from the replay");
+      EXPECT(run(ThreadsFor{2}, 2, want_bg, &log) == replay, "buffered backward from the hit log differs");
+    }
+    EXPECT(!forward_log(SerialFor{}, int64_t(px1.size()) - 1, st1, px1, v1), "a log over budget was kept");
   }
   const auto b1 = run(SerialFor{}, 1, true);
   double norm = 0;

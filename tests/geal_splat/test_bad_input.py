@@ -114,16 +114,16 @@ def test_direct_op_calls_raise_instead_of_crashing(scene):
     offsets = torch.zeros(1, 1, 1, dtype=torch.int64)
     with pytest.raises(RuntimeError, match="flat_ids must lie in"):
         _ops.rasterize_to_pixels(m2, con, col, op, None, None, offsets, torch.tensor([7], dtype=torch.int32), 8, 8, 8, 0,
-                                 False)
+                                 False, False)
     with pytest.raises(RuntimeError, match="tile_offsets must be non-decreasing"):
         _ops.rasterize_to_pixels(m2, con, col, op, None, None, torch.full((1, 1, 1), 5, dtype=torch.int64),
-                                 torch.tensor([0], dtype=torch.int32), 8, 8, 8, 0, False)
+                                 torch.tensor([0], dtype=torch.int32), 8, 8, 8, 0, False, False)
     with pytest.raises(RuntimeError, match="tile_offsets must have shape"):
         _ops.rasterize_to_pixels(m2, con, col, op, None, None, offsets, torch.zeros(0, dtype=torch.int32), 100, 8, 8, 0,
-                                 False)
+                                 False, False)
     with pytest.raises(RuntimeError, match="colors must be"):
         _ops.rasterize_to_pixels(m2, con, torch.rand(1, 5, 3), op, None, None, offsets,
-                                 torch.zeros(0, dtype=torch.int32), 8, 8, 8, 0, False)
+                                 torch.zeros(0, dtype=torch.int32), 8, 8, 8, 0, False, False)
     with pytest.raises(RuntimeError, match="means2d contains NaN"):
         _ops.intersect_tiles(torch.full((1, 4, 2), math.nan), con, op, torch.ones(1, 4),
                              torch.ones(1, 4, dtype=torch.int32), 8, 8, 8)

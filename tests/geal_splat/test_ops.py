@@ -48,12 +48,13 @@ def test_opcheck_intersect_tiles():
                           test_utils=("test_schema", "test_faketensor"))
 
 
+@pytest.mark.parametrize("keep_hits", [False, True])
 @pytest.mark.parametrize("with_bg,topk,depth,with_colors", [
     (False, 0, None, True), (True, 3, None, True),  # colours only
     (False, 0, "D", True), (True, 2, "ED", True),  # colours + a depth channel
     (False, 0, "ED", False), (False, 0, "D", False),  # depth only
 ])
-def test_opcheck_rasterize(with_bg, topk, depth, with_colors):
+def test_opcheck_rasterize(with_bg, topk, depth, with_colors, keep_hits):
     s = _flat_scene(d=4)
     means2d, conics, depths, radii = _projected(s)
     opac = s["opacities"].reshape(1, -1)
@@ -62,11 +63,47 @@ def test_opcheck_rasterize(with_bg, topk, depth, with_colors):
     bg = s["backgrounds"].reshape(2, 4).requires_grad_() if with_bg else None
     dep = depths.detach().requires_grad_() if depth else None
     args = (means2d.detach().requires_grad_(), conics.detach().requires_grad_(), colors, opac.requires_grad_(), dep,
-            bg, offsets, ids, s["width"], s["height"], 8, topk, depth == "ED")
+            bg, offsets, ids, s["width"], s["height"], 8, topk, depth == "ED", keep_hits)
     out = _ops.rasterize_to_pixels(*args)
     assert out[1].max() > 0.1
     assert out[0].shape[-1] == (4 if with_colors else 0) + (1 if depth else 0)
+    hit_starts, hit_pixels, hit_values = out[4:]
+    if keep_hits:  # one start per intersection (and the end), every hit of the log inside its tile
+        assert hit_starts.shape == (ids.numel() + 1,) and int(hit_starts[-1]) == hit_pixels.numel() > 0
+        assert hit_values.shape == (2, hit_pixels.numel()) and bool((hit_pixels >= 0).all() and (hit_pixels < 64).all())
+    else:
+        assert hit_starts.numel() == 0 and hit_pixels.numel() == 0
     torch.library.opcheck(_ops.rasterize_to_pixels, args)
+
+
+@pytest.mark.parametrize("depth", [None, "ED"])
+def test_backward_from_hit_log_equals_replay(depth):
+    """The backward reading the forward's hit log gives the replay's gradients bit for bit."""
+    s = _flat_scene(d=4)
+    means2d, conics, depths, radii = _projected(s)
+    opac = s["opacities"].reshape(1, -1)
+    offsets, ids = _ops.intersect_tiles(means2d, conics, opac, depths, radii, s["width"], s["height"], 8)
+    colors, bg = s["colors"].reshape(1, -1, 4), s["backgrounds"].reshape(2, 4)
+    dep = depths if depth else None
+    out = _ops.rasterize_to_pixels(means2d, conics, colors, opac, dep, bg, offsets, ids, s["width"], s["height"], 8, 0,
+                                   depth == "ED", True)
+    gen = torch.Generator().manual_seed(5)
+    g = torch.randn(out[0].shape, generator=gen, dtype=out[0].dtype)
+    ga = torch.randn(out[1].shape, generator=gen, dtype=out[1].dtype)
+    common = (means2d, conics, colors, opac, dep, bg, offsets, ids, s["width"], s["height"], 8, depth == "ED", g, ga)
+    from_log = _ops.rasterize_to_pixels_backward(*common, *out[4:])
+    replay = _ops.rasterize_to_pixels_backward(*common, None, None, None)
+    assert from_log[0].abs().sum() > 0
+    for a, b in zip(from_log, replay):
+        assert torch.equal(a, b)
+    # A log that does not belong to these tile lists is refused, not read out of bounds.
+    bad_pixels = out[5].clone()
+    bad_pixels[0] = 63 if int(bad_pixels[0]) != 63 else 0
+    bad_pixels[-1] = 1000
+    with pytest.raises(RuntimeError, match="hit_starts / hit_pixels do not match"):
+        _ops.rasterize_to_pixels_backward(*common, out[4], bad_pixels, out[6])
+    with pytest.raises(RuntimeError, match="hit_starts / hit_pixels do not match"):
+        _ops.rasterize_to_pixels_backward(*common, out[4][:-1], out[5], out[6])
 
 
 def test_opcheck_backward_ops():
@@ -79,7 +116,13 @@ def test_opcheck_backward_ops():
     ga = torch.randn(2, s["height"], s["width"], 1, dtype=torch.float64)
     torch.library.opcheck(_ops.rasterize_to_pixels_backward,
                           (means2d, conics, colors, opac, None, None, offsets, ids, s["width"], s["height"], 16, False,
-                           g, ga),
+                           g, ga, None, None, None),
+                          test_utils=("test_schema", "test_faketensor"))
+    log = _ops.rasterize_to_pixels(means2d, conics, colors, opac, None, None, offsets, ids, s["width"], s["height"], 16,
+                                   0, False, True)[4:]
+    torch.library.opcheck(_ops.rasterize_to_pixels_backward,
+                          (means2d, conics, colors, opac, None, None, offsets, ids, s["width"], s["height"], 16, False,
+                           g, ga, *log),
                           test_utils=("test_schema", "test_faketensor"))
     vm = torch.randn(1, 2, 10, 2, dtype=torch.float64)
     vc = torch.randn(1, 2, 10, 3, dtype=torch.float64)
