@@ -134,21 +134,28 @@ constexpr bool kAvx512Lanes = W * sizeof(T) == 32 || W * sizeof(T) == 64;
 #endif
 
 // v[i] = base[idx[i]] for the W indices at idx (int32 or int64): the per-pixel state a hit list
-// addresses. One gather instruction for 8 doubles with AVX-512.
-template <int W, typename Idx>
-inline typename Lanes<double, W>::V gather(const double* base, const Idx* idx) {
-  using L = Lanes<double, W>;
+// addresses. One gather instruction for 8 doubles or 8 floats with AVX-512.
+template <typename T, int W, typename Idx>
+inline typename Lanes<T, W>::V gather(const T* base, const Idx* idx) {
+  using L = Lanes<T, W>;
 #if defined(GEAL_SPLAT_AVX512_COMPRESS)
   if constexpr (W == 8) {
-    __m512d g;
-    if constexpr (sizeof(Idx) == 4) g = _mm512_i32gather_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(idx)), base, 8);
-    else g = _mm512_i64gather_pd(_mm512_loadu_si512(idx), base, 8);
     typename L::V v;
-    std::memcpy(&v, &g, sizeof(v));
+    if constexpr (sizeof(T) == 8) {
+      __m512d g;
+      if constexpr (sizeof(Idx) == 4) g = _mm512_i32gather_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(idx)), base, 8);
+      else g = _mm512_i64gather_pd(_mm512_loadu_si512(idx), base, 8);
+      std::memcpy(&v, &g, sizeof(v));
+    } else {
+      __m256 g;
+      if constexpr (sizeof(Idx) == 4) g = _mm256_i32gather_ps(base, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(idx)), 4);
+      else g = _mm512_i64gather_ps(_mm512_loadu_si512(idx), base, 4);
+      std::memcpy(&v, &g, sizeof(v));
+    }
     return v;
   }
 #endif
-  double a[W];
+  T a[W];
   for (int i = 0; i < W; ++i) a[i] = base[idx[i]];
   return L::load(a);
 }

@@ -124,10 +124,13 @@ struct BackwardScratch {
   std::vector<T> vcol, gc;
   std::vector<int64_t> pix;
   std::vector<double> suffix, accd;  // suffix has one more slot, kPadPixel<TS>, that stays 0
-  std::vector<T> gdep, va, vbg, ftrans;
+  // gdep and planar (small D: the tile's colour cotangents, [D, TS * TS + 1]) have the padding slot
+  // too, 0; their out-of-image pixels are never read.
+  std::vector<T> gdep, va, vbg, ftrans, planar;
   explicit BackwardScratch(int64_t D)
       : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes), pix(TS * TS), suffix(TS * TS + 1), accd(TS * TS),
-        gdep(TS * TS), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS) {}
+        gdep(TS * TS + 1), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS),
+        planar(D <= 4 ? D * (TS * TS + 1) : 0) {}
 };
 
 // The geometric part of one Gaussian's tile gradient, summed over its hits.
@@ -135,15 +138,16 @@ struct GeometryGrad {
   double vmx, vmy, vqa, vqb, vqc, vo;
 };
 
-// Walks one Gaussian's hits (padded to a multiple of kGeomLanes; see kPadPixel) given dL/dw_i per
-// hit (gc), in double vectors: alpha's gradient from the pixel's suffix sum (the terms of the
-// Gaussians behind it), then the suffix update, then sigma's chain to the mean, conic and opacity.
-// Every hit of one Gaussian is a different pixel, so a vector's gather and scatter of suffix never
-// collide (the padding lanes share one slot, but write back its 0). The weights are recomputed in
-// T exactly as the forward computed them.
-template <typename T, int TS>
-inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, const T* gc, int64_t padded, T opk, T mx, T my,
-                                      T qa, T qb, T qc, int64_t x0, int64_t y0, double* suffix) {
+// Walks one Gaussian's hits (padded to a multiple of kGeomLanes; see kPadPixel) in double vectors:
+// dL/dw_i per hit from channel_term(h, w) (a vector of kGeomLanes values of T for hits h..h+7 of
+// weights w), alpha's gradient from the pixel's suffix sum (the terms of the Gaussians behind it),
+// then the suffix update, then sigma's chain to the mean, conic and opacity. Every hit of one
+// Gaussian is a different pixel, so a vector's gather and scatter of suffix never collide (the
+// padding lanes share one slot, but write back its 0). The weights are recomputed in T exactly as
+// the forward computed them.
+template <typename T, int TS, typename ChannelTerm>
+inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, T opk, T mx, T my, T qa, T qb, T qc,
+                                      int64_t x0, int64_t y0, double* suffix, ChannelTerm&& channel_term) {
   constexpr int G = kGeomLanes;
   using LT = Lanes<T, G>;
   using LD = Lanes<double, G>;
@@ -163,9 +167,9 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, const T* gc, int
     const VD rawd = __builtin_convertvector(raw, VD), td = __builtin_convertvector(tt, VD);
     const VD gd = __builtin_convertvector(gt, VD), wd = __builtin_convertvector(w, VD);
     const VD ad = __builtin_convertvector(alpha, VD);
-    const VD gcd = __builtin_convertvector(LT::load(gc + h), VD);
+    const VD gcd = __builtin_convertvector(channel_term(h, w), VD);
     const Index* idx = hits.p + h;
-    const VD suf = gather<G>(suffix, idx);
+    const VD suf = gather<double, G>(suffix, idx);
     const VD v_a = td * gcd - suf / (1.0 - ad);
     scatter<G>(suffix, idx, suf + gcd * wd);
     // A clamped alpha does not depend on o or sigma (raw <= 0.99 in T, compared exactly in double).
@@ -188,6 +192,48 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, const T* gc, int
           horizontal_sum<double, G>(vqb), horizontal_sum<double, G>(vqc), horizontal_sum<double, G>(vo)};
 }
 
+// dL/dw_i = g_p . c_i (+ g_depth_p z_i) for a compile-time channel count kD (RGB, depth, ...), in
+// vectors over hits: the cotangents come from the tile's planar copy (one row of TS * TS + 1
+// values per channel, the last the padding slot's 0), gathered by pixel. Accumulates the colour
+// gradient sum_p w_i g_p and the depth gradient lane-wise; total() reduces them.
+template <typename T, int kD>
+struct SmallChannelTerm {
+  using LT = Lanes<T, kGeomLanes>;
+  using V = typename LT::V;
+  const typename HitArrays<T>::Index* p;  // the Gaussian's hit pixels
+  const T* planar;                        // [kD, stride] cotangents, or unused when kD == 0
+  const T* gdep;                          // [stride] depth cotangents, or nullptr
+  int64_t stride;
+  const T* c;  // the Gaussian's colour row
+  T z;
+  V vc[kD > 0 ? kD : 1], vz;
+
+  SmallChannelTerm(const typename HitArrays<T>::Index* p_, const T* planar_, const T* gdep_, int64_t stride_,
+                   const T* c_, T z_)
+      : p(p_), planar(planar_), gdep(gdep_), stride(stride_), c(c_), z(z_) {
+    for (auto& x : vc) x = LT::broadcast(T(0));
+    vz = LT::broadcast(T(0));
+  }
+  V operator()(int64_t h, V w) {
+    V acc = LT::broadcast(T(0));
+    for (int d = 0; d < kD; ++d) {
+      const V gv = gather<T, kGeomLanes>(planar + d * stride, p + h);
+      acc += gv * c[d];
+      vc[d] += w * gv;
+    }
+    if (gdep) {
+      const V gz = gather<T, kGeomLanes>(gdep, p + h);
+      acc += gz * z;
+      vz += w * gz;
+    }
+    return acc;
+  }
+  void total(T* vcol, T& vz_out) const {
+    for (int d = 0; d < kD; ++d) vcol[d] = horizontal_sum<T, kGeomLanes>(vc[d]);
+    vz_out = horizontal_sum<T, kGeomLanes>(vz);
+  }
+};
+
 // The backward of one (image, tile) item; hands every Gaussian's gradient to the sink.
 template <typename T, int TS, int kD, typename Sink>
 void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const HitLogView<T>* log, int64_t item,
@@ -205,6 +251,8 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       s.gdep[p] = depth ? v_out[s.pix[p] * Dout + D] : T(0);
       s.va[p] = v_alpha[s.pix[p]];
       s.accd[p] = 0;
+      if constexpr (kD > 0)
+        for (int d = 0; d < kD; ++d) s.planar[d * (TS * TS + 1) + p] = v_out[s.pix[p] * Dout + d];
     }
 
   // The hits of each Gaussian, grouped by Gaussian in blend order, each group padded to whole
@@ -302,27 +350,34 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     }
     const T opk = g.op[k], zk = g.z[k];
     const T* ck = g.col[k];
-    // Channels: dL/dw_i = g . c_i for every hit, and the colour gradient sum_p w_i g_p.
-    T vz = 0;
     const HitArrays<T> hits = s.log.arrays().offset(h0);
-    // With a compile-time channel count the colour gradient lives in registers (vloc), not in memory.
-    T vloc[kD > 0 ? kD : 1] = {};
-    T* vc = kD > 0 ? vloc : s.vcol.data();
-    for (int64_t h = 0; h < nh; ++h) {
-      const int64_t p = hits.p[h];
-      const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
-      const T* gp = v_out + s.pix[p] * Dout;
-      T gcol = D > 0 ? channels_dot_axpy<T, kD>(gp, ck, vc, w, D) : T(0);
-      if (depth) {
-        gcol += s.gdep[p] * zk;
-        vz += w * s.gdep[p];
+    T vz = 0;
+    GeometryGrad geo;
+    if constexpr (kD > 0) {
+      // Channels and geometry in one pass of vectors over the hits.
+      SmallChannelTerm<T, kD> term(hits.p, s.planar.data(), depth ? s.gdep.data() : nullptr, TS * TS + 1, ck, zk);
+      geo = hit_geometry_grad<T, TS>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
+                                     s.suffix.data(), term);
+      term.total(s.vcol.data(), vz);
+    } else {
+      // Wide (run-time) channel counts: per hit, the channels in vectors (dL/dw_i = g . c_i and the
+      // colour gradient sum_p w_i g_p), then the geometry.
+      for (int64_t h = 0; h < nh; ++h) {
+        const int64_t p = hits.p[h];
+        const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
+        const T* gp = v_out + s.pix[p] * Dout;
+        T gcol = D > 0 ? channels_dot_axpy<T, 0>(gp, ck, s.vcol.data(), w, D) : T(0);
+        if (depth) {
+          gcol += s.gdep[p] * zk;
+          vz += w * s.gdep[p];
+        }
+        s.gc[h] = gcol;
       }
-      s.gc[h] = gcol;
+      for (int64_t h = nh; h < padded; ++h) s.gc[h] = T(0);
+      const T* gc = s.gc.data();
+      geo = hit_geometry_grad<T, TS>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
+                                     s.suffix.data(), [gc](int64_t h, auto) { return Lanes<T, kGeomLanes>::load(gc + h); });
     }
-    for (int64_t h = nh; h < padded; ++h) s.gc[h] = T(0);
-    if constexpr (kD > 0) std::copy(vloc, vloc + kD, s.vcol.begin());
-    const GeometryGrad geo = hit_geometry_grad<T, TS>(hits, s.gc.data(), padded, opk, g.mx[k], g.my[k], g.qa[k],
-                                                      g.qb[k], g.qc[k], x0, y0, s.suffix.data());
     v.vmx = geo.vmx; v.vmy = geo.vmy; v.vqa = geo.vqa; v.vqb = geo.vqb; v.vqc = geo.vqc; v.vo = geo.vo;
     v.vz = double(vz);
     sink.gaussian(image, e0 + k, g.id[k], v);
