@@ -1,12 +1,11 @@
-"""Python side of the geal_splat custom ops: fake (meta) kernels and autograd.
+"""Python side of the geal_splat custom ops: fake (meta) kernels and the documented wrappers.
 
 The CPU kernels are registered in C++ (csrc/*.cpp, one ``TORCH_LIBRARY(geal_splat, m)`` block in
-csrc/ops.cpp). This module adds what torch needs around them:
-
-- fake kernels (``torch.library.register_fake``), so ``torch.compile(fullgraph=True)`` can trace
-  through the ops; the intersection's length is data dependent and is a dynamic size;
-- autograd (``torch.library.register_autograd``) for the projection and the rasterizer; the tile
-  intersection is integer bookkeeping and not differentiable.
+csrc/ops.cpp), and so is autograd (csrc/autograd.cpp, under the Autograd dispatch key: the Python
+``register_autograd`` wiring cost a fifth of a small render's forward + backward). This module adds
+the fake kernels (``torch.library.register_fake``), so ``torch.compile(fullgraph=True)`` can trace
+through the ops and their backward; the intersection's and the hit log's lengths are data
+dependent and are dynamic sizes. The tile intersection is integer bookkeeping, not differentiable.
 
 The thin wrappers below (:func:`project`, :func:`intersect_tiles`, :func:`rasterize_to_pixels`) take
 flattened shapes: S scenes, C cameras per scene, I = S * C images. Most users want
@@ -95,70 +94,6 @@ def _rasterize_backward_fake(means2d, conics, colors, opacities, depths, backgro
         return torch.empty_like(x) if x is not None else means2d.new_empty((0,))
 
     return (like(means2d), like(conics), like(colors), like(opacities), like(depths), like(backgrounds))
-
-
-# ----------------------------------------------------------------------------------------------
-# Autograd.
-
-
-def _projection_setup_context(ctx, inputs, output):
-    means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near_plane, far_plane = inputs
-    ctx.save_for_backward(means, quats, scales, covars, viewmats, Ks)
-    ctx.settings = (width, height, eps2d, near_plane, far_plane)
-
-
-def _projection_backward(ctx, v_means2d, v_conics, v_depths, v_radii):
-    means, quats, scales, covars, viewmats, Ks = ctx.saved_tensors
-    means2d_shape = means.shape[:1] + viewmats.shape[1:2] + means.shape[1:2]
-    if v_means2d is None:
-        v_means2d = means.new_zeros(means2d_shape + (2,))
-    if v_conics is None:
-        v_conics = means.new_zeros(means2d_shape + (3,))
-    if v_depths is None:
-        v_depths = means.new_zeros(means2d_shape)
-    v_means, v_quats, v_scales, v_covars = _ops.projection_ewa_backward(
-        means, quats, scales, covars, viewmats, Ks, *ctx.settings, v_means2d, v_conics, v_depths)
-    if covars is not None:
-        v_quats = v_scales = None
-    else:
-        v_covars = None
-    return v_means, v_quats, v_scales, v_covars, None, None, None, None, None, None, None
-
-
-torch.library.register_autograd(
-    "geal_splat::projection_ewa", _projection_backward, setup_context=_projection_setup_context)
-
-
-def _rasterize_setup_context(ctx, inputs, output):
-    (means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height, tile_size, topk,
-     expected_depth, keep_hits) = inputs
-    _, _, _, topk_weights, hit_starts, hit_pixels, hit_values = output
-    ctx.mark_non_differentiable(topk_weights, hit_values)
-    ctx.save_for_backward(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, hit_starts,
-                          hit_pixels, hit_values)
-    ctx.settings = (width, height, tile_size, expected_depth)
-
-
-def _rasterize_backward(ctx, v_colors, v_alphas, v_topk_ids, v_topk_weights, v_hit_starts, v_hit_pixels,
-                        v_hit_values):
-    (means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, hit_starts, hit_pixels,
-     hit_values) = ctx.saved_tensors
-    width, height, tile_size, expected_depth = ctx.settings
-    I, D = means2d.shape[0], _render_channels(colors, depths)
-    if v_colors is None:
-        v_colors = means2d.new_zeros((I, height, width, D))
-    if v_alphas is None:
-        v_alphas = means2d.new_zeros((I, height, width, 1))
-    g_means2d, g_conics, g_colors, g_opacities, g_depths, g_backgrounds = _ops.rasterize_to_pixels_backward(
-        means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
-        expected_depth, v_colors, v_alphas, hit_starts, hit_pixels, hit_values)
-    return (g_means2d, g_conics, g_colors if colors is not None else None, g_opacities,
-            g_depths if depths is not None else None, g_backgrounds if backgrounds is not None else None,
-            None, None, None, None, None, None, None, None)
-
-
-torch.library.register_autograd(
-    "geal_splat::rasterize_to_pixels", _rasterize_backward, setup_context=_rasterize_setup_context)
 
 
 # ----------------------------------------------------------------------------------------------
