@@ -223,11 +223,12 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
       const int64_t H = log_pixels.size(0);
       log = {log_starts.data_ptr<int64_t>(), log_pixels.data_ptr<int16_t>(), log_values.data_ptr<scalar_t>(),
              log_values.data_ptr<scalar_t>() + H};
-      TORCH_CHECK(cpu::hit_log_is_valid(a, log, log_starts.numel(), H),
+      TORCH_CHECK(cpu::hit_log_starts_are_valid(a, log, log_starts.numel(), H),
                   "hit_starts / hit_pixels do not match tile_offsets and flat_ids (pass the forward's own log)");
     }
-    cpu::rasterize_backward(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(), g, at::get_num_threads(),
-                            AtParallelFor{}, has_log ? &log : nullptr);
+    const bool log_fits = cpu::rasterize_backward(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(), g,
+                                                  at::get_num_threads(), AtParallelFor{}, has_log ? &log : nullptr);
+    TORCH_CHECK(log_fits, "hit_starts / hit_pixels do not match tile_offsets and flat_ids (pass the forward's own log)");
   });
   return {v_means2d, v_conics, v_colors, v_opac, v_depths, v_bg};
 }

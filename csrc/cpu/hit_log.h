@@ -31,28 +31,15 @@ struct HitLogView {
   const T* trans = nullptr;              // [H]
 };
 
-// Whether a log is consistent with the tile lists of `a` (a direct call of the backward op may pass
-// anything): entry_start non-decreasing from 0 to H with M + 1 values, every pixel inside its tile's
-// part of the image. O(M + H).
+// Whether a log's entry starts fit the tile lists of `a` (a direct call of the backward op may pass
+// anything): M + 1 values, non-decreasing from 0 to H. O(M). Its pixels are checked where the
+// backward reads them (a pixel outside its tile's part of the image makes rasterize_backward
+// return false and is not used).
 template <typename T>
-bool hit_log_is_valid(const RasterArgs<T>& a, const HitLogView<T>& log, int64_t n_starts, int64_t H) {
+bool hit_log_starts_are_valid(const RasterArgs<T>& a, const HitLogView<T>& log, int64_t n_starts, int64_t H) {
   if (n_starts != a.M + 1 || log.entry_start[0] != 0 || log.entry_start[a.M] != H) return false;
   for (int64_t e = 0; e < a.M; ++e)
     if (log.entry_start[e + 1] < log.entry_start[e]) return false;
-  const int64_t items = a.I * a.tiles();
-  const int shift = a.tile_size == 8 ? 3 : a.tile_size == 16 ? 4 : 5;  // tile sizes are 8, 16, 32
-  for (int64_t item = 0; item < items; ++item) {
-    const auto r = a.tile_rect(item);
-    const int64_t h0 = log.entry_start[a.tile_offsets[item]], h1 = log.entry_start[a.range_end(item)];
-    const int32_t tw = int32_t(r.tw), th = int32_t(r.th), mask = int32_t(a.tile_size - 1);
-    int bad = 0;
-#pragma omp simd reduction(| : bad)
-    for (int64_t h = h0; h < h1; ++h) {
-      const int32_t p = log.pixel[h];
-      bad |= (p < 0) | ((p & mask) >= tw) | ((p >> shift) >= th);
-    }
-    if (bad) return false;
-  }
   return true;
 }
 

@@ -15,6 +15,7 @@
 #pragma once
 
 #include <algorithm>
+#include <atomic>
 #include <cstdint>
 #include <cstring>
 #include <memory>
@@ -127,6 +128,7 @@ struct BackwardScratch {
   // gdep and planar (small D: the tile's colour cotangents, [D, TS * TS + 1]) have the padding slot
   // too, 0; their out-of-image pixels are never read.
   std::vector<T> gdep, va, vbg, ftrans, planar;
+  bool bad_log = false;  // a hit log pixel did not fit its tile
   explicit BackwardScratch(int64_t D)
       : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes), pix(TS * TS), suffix(TS * TS + 1), accd(TS * TS),
         gdep(TS * TS + 1), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS),
@@ -281,19 +283,33 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
   if (log) {
     // From the forward's log; the final transmittance is the last hit's T_i (1 - alpha_i), the
     // very product the blend stored (a pixel that stopped kept the T of its last hit).
+    // A pixel outside the tile's part of the image (a log that is not this forward's) is flagged
+    // and turned into a no-op hit instead of being used as an index.
     std::fill(s.ftrans.begin(), s.ftrans.end(), T(1));
+    constexpr int kShift = TS == 8 ? 3 : TS == 16 ? 4 : 5;
     for (int64_t k = 0; k < g.size; ++k) {
       const int64_t h0 = log->entry_start[e0 + k], nh = log->entry_start[e0 + k + 1] - h0;
+      if (nh > TS * TS) {  // at most one hit per pixel
+        s.bad_log = true;
+        close_group(k, s.log.arrays().offset(used), 0);
+        continue;
+      }
       s.log.ensure(used + kHitCapacity<TS>, used);
       const HitArrays<T> hits = s.log.arrays().offset(used);
       const T opk = g.op[k];
       for (int64_t h = 0; h < nh; ++h) {
-        const int64_t p = log->pixel[h0 + h];
-        const T gauss = log->gauss[h0 + h], trans = log->trans[h0 + h];
-        hits.p[h] = typename HitArrays<T>::Index(p);
+        const int32_t p = log->pixel[h0 + h];
+        T gauss = log->gauss[h0 + h], trans = log->trans[h0 + h];
+        if (p >= 0 && (p & (TS - 1)) < tw && (p >> kShift) < th) {
+          hits.p[h] = typename HitArrays<T>::Index(p);
+          s.ftrans[p] = trans * (T(1) - hit_alpha(opk, gauss));
+        } else {
+          s.bad_log = true;
+          hits.p[h] = kPadPixel<TS>;
+          gauss = trans = T(0);
+        }
         hits.gauss[h] = gauss;
         hits.trans[h] = trans;
-        s.ftrans[p] = trans * (T(1) - hit_alpha(opk, gauss));
       }
       close_group(k, hits, nh);
     }
@@ -436,17 +452,19 @@ inline int64_t images_per_unit(const RasterArgs<T>& a) {
 
 // v_out [I,H,W,D(+1)], v_alpha [I,H,W]; `threads` is the parallel loop's thread count (it only
 // chooses between the direct and the buffered way, which give the same bits). With the forward's
-// hit log (checked by hit_log_is_valid) the tiles read their hits from it; without, they replay the
-// blend. Both give the same bits.
+// hit log (its starts checked by hit_log_starts_are_valid) the tiles read their hits from it;
+// without, they replay the blend. Both give the same bits. Returns false when a log's pixel did not
+// fit its tile (the log is not this forward's; the gradients are then meaningless).
 template <typename T, typename ParallelFor>
-void rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const RasterGrads<T>& out,
+bool rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const RasterGrads<T>& out,
                         int64_t threads, ParallelFor&& pf, const HitLogView<T>* log = nullptr) {
-  if (a.I == 0) return;
+  if (a.I == 0) return true;
   GaussianExtents<T> ext;
   if (!log) ext.compute(a, pf);
   const GaussianExtents<T>* extents = log ? nullptr : &ext;
   const int64_t tiles = a.tiles(), per_unit = images_per_unit(a), units = a.I / per_unit;
   const bool direct = threads <= 1 || units >= 4 * threads;
+  std::atomic<bool> bad_log{false};
   dispatch_tile_size(a.tile_size, [&]<int TS>() {
     dispatch_channels(a.D, [&]<int kD>() {
       if (direct) {
@@ -456,6 +474,7 @@ void rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
           BackwardScratch<T, TS> s(a.D);
           for (int64_t item = begin * per_unit * tiles; item < end * per_unit * tiles; ++item)
             backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink);
+          if (s.bad_log) bad_log = true;
         });
       } else {
         EntryBuffers<T> buf(a, out.v_backgrounds != nullptr);
@@ -464,11 +483,13 @@ void rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
           BackwardScratch<T, TS> s(a.D);
           for (int64_t item = begin; item < end; ++item)
             backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink);
+          if (s.bad_log) bad_log = true;
         });
         reduce_entry_buffers(a, buf, out, pf);
       }
     });
   });
+  return !bad_log.load();
 }
 
 }  // namespace cpu

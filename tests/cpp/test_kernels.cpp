@@ -435,12 +435,24 @@ void test_thread_independence() {
     EXPECT(st1 == st3 && px1 == px3 && v1 == v3, "hit log differs between thread counts");
     EXPECT(!px1.empty(), "hit log is empty");
     const HitLogView<double> log{st1.data(), px1.data(), v1.data(), v1.data() + px1.size()};
-    EXPECT(hit_log_is_valid(a, log, a.M + 1, int64_t(px1.size())), "hit log fails its own check");
-    EXPECT(!hit_log_is_valid(a, log, a.M, int64_t(px1.size())), "a short hit_starts passes the check");
+    EXPECT(hit_log_starts_are_valid(a, log, a.M + 1, int64_t(px1.size())), "hit log fails its own check");
+    EXPECT(!hit_log_starts_are_valid(a, log, a.M, int64_t(px1.size())), "a short hit_starts passes the check");
     for (bool want_bg : {true, false}) {
       const auto replay = run(SerialFor{}, 1, want_bg);
       EXPECT(run(SerialFor{}, 1, want_bg, &log) == replay, "backward from the hit log differs from the replay");
       EXPECT(run(ThreadsFor{2}, 2, want_bg, &log) == replay, "buffered backward from the hit log differs");
+    }
+    // A pixel outside its tile (not this forward's log) is reported, and never used as an index.
+    {
+      std::vector<int16_t> bad = px1;
+      bad[0] = 1000;
+      bad[bad.size() / 2] = -5;
+      const HitLogView<double> bad_log{st1.data(), bad.data(), v1.data(), v1.data() + px1.size()};
+      std::vector<double> gm(s.N * 2), gq(s.N * 3), gcol(s.N * s.D), gop(s.N);
+      RasterGrads<double> grads{gm.data(), gq.data(), gcol.data(), gop.data(), nullptr, nullptr};
+      EXPECT(!rasterize_backward(a, g.data(), ga.data(), grads, 1, SerialFor{}, &bad_log),
+             "a log pixel outside its tile was not reported");
+      EXPECT(rasterize_backward(a, g.data(), ga.data(), grads, 1, SerialFor{}, &log), "the own log was reported bad");
     }
     EXPECT(!forward_log(SerialFor{}, int64_t(px1.size()) - 1, st1, px1, v1), "a log over budget was kept");
   }
