@@ -126,11 +126,12 @@ struct BackwardScratch {
   std::vector<int64_t> pix;
   std::vector<double> suffix, accd;  // suffix has one more slot, kPadPixel<TS>, that stays 0
   // gdep and planar (small D: the tile's colour cotangents, [D, TS * TS + 1]) have the padding slot
-  // too, 0; their out-of-image pixels are never read.
+  // too, 0; pix's padding slot is pixel 0 of the image (a valid row; a no-op hit has zero weight).
+  // Out-of-image pixels are never read.
   std::vector<T> gdep, va, vbg, ftrans, planar;
   bool bad_log = false;  // a hit log pixel did not fit its tile
   explicit BackwardScratch(int64_t D)
-      : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes), pix(TS * TS), suffix(TS * TS + 1), accd(TS * TS),
+      : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes), pix(TS * TS + 1, 0), suffix(TS * TS + 1), accd(TS * TS),
         gdep(TS * TS + 1), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS),
         planar(D <= 4 ? D * (TS * TS + 1) : 0) {}
 };
