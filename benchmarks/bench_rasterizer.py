@@ -46,9 +46,6 @@ sys.path.insert(0, HERE)
 
 # The view GEAL calls "front" (azimuth 0, elevation 0) is index 4 of the rig.
 FRONT_VIEW = 4
-# Forward FLOPs per (pixel, Gaussian) pair of the blend loop besides the channels: d (2), σ (~6),
-# exp (~10 for a vectorised polynomial), α = min(0.99, o·e) and the 1/255 test (~3), T update (~2).
-BLEND_FLOPS_PER_PAIR_BASE = 23
 
 
 # ------------------------------------------------------------------------------------- worker
@@ -177,13 +174,16 @@ def _breakdown(cfg: dict, scene: dict, torch) -> dict:
     feats = None if mode in ("D", "ED") else colors
     dep_channel = None if mode == "RGB" else dep
     expected = mode in ("ED", "RGB+ED")
+    # As autograd runs it: the forward keeps its hit log where it fits (small renders), and the
+    # backward reads it; a big batch replays.
     blend = lambda: ops.rasterize_to_pixels(m2d, con, feats, opac, dep_channel, None, tile_offsets, flat_ids,  # noqa: E731
-                                            W, H, ts, 0, expected)
-    render, alphas, _, _ = blend()
+                                            W, H, ts, 0, expected, True)
+    render, alphas, _, _, *hit_log = blend()
     gen = torch.Generator().manual_seed(0)
     v_render, v_alpha = torch.randn(render.shape, generator=gen), torch.randn(alphas.shape, generator=gen)
     blend_bwd = lambda: ops.rasterize_to_pixels_backward(  # noqa: E731
-        m2d, con, feats, opac, dep_channel, None, tile_offsets, flat_ids, W, H, ts, expected, v_render, v_alpha)
+        m2d, con, feats, opac, dep_channel, None, tile_offsets, flat_ids, W, H, ts, expected, v_render, v_alpha,
+        *hit_log)
     g_m2d, g_con, _, _, _, _ = blend_bwd()
     g_dep = torch.randn(S, C, N, generator=gen)
     proj_bwd = lambda: ops.projection_ewa_backward(  # noqa: E731
@@ -194,7 +194,26 @@ def _breakdown(cfg: dict, scene: dict, torch) -> dict:
         parts[name] = _timed(fn, cfg["warmup"], cfg["repeats"], cfg["min_time"])
     pairs = int(flat_ids.numel()) * ts * ts  # every pixel of a tile against its whole list (upper bound)
     return {"parts": parts, "n_intersections": int(flat_ids.numel()), "pair_upper_bound": pairs,
-            "blend_channels": int(render.shape[-1]), "n_images": I}
+            "n_hits": _count_hits(ops, m2d, con, feats, opac, dep, rad, S, C, W, H, ts),
+            "log_kept": int(hit_log[0].numel()) > 0, "blend_channels": int(render.shape[-1]), "n_images": I}
+
+
+def _count_hits(ops, m2d, con, feats, opac, dep, rad, S, C, W, H, ts) -> int:
+    """Blended (pixel, Gaussian) pairs: the length of the forward's hit log, one scene at a time (a
+    scene's log fits even where the whole batch's is not kept; hits do not depend on batching)."""
+    total = 0
+    for s in range(S):
+        sl = slice(s * C, (s + 1) * C)
+        m, c, d = m2d[sl], con[sl], dep[sl]
+        o = opac[s:s + 1]
+        f = None if feats is None else feats[s:s + 1]
+        offsets, ids = ops.intersect_tiles(m, c, o, d, rad[sl], W, H, ts)
+        log = ops.rasterize_to_pixels(m, c, f, o, None if f is not None else d, None, offsets, ids, W, H, ts, 0,
+                                      False, True)[4:]
+        if log[0].numel() == 0:
+            return -1  # not kept even for one scene: no count
+        total += int(log[1].numel())
+    return total
 
 
 # ----------------------------------------------------------------------------------- scenes

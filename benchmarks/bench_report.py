@@ -7,7 +7,6 @@ import tempfile
 FLOOR_A_S = 0.5  # (a) fwd+bwd, 8 objects, 2 threads
 FLOOR_A_SPEEDUP = 50.0  # (a) vs the oracle on the same work
 FLOOR_B_S = 3e-3  # (b) 2048 Gaussians RGB 112^2 fwd+bwd, 1 thread
-BLEND_FLOPS_PER_PAIR_BASE = 23  # see bench_rasterizer.py
 PASS_NAMES = {"fwd": "fwd", "fwdbwd": "fwd+bwd"}
 
 
@@ -127,9 +126,9 @@ def _thread_scaling(runs):
 def _breakdown(runs, doc):
     parts = ("projection", "intersection (binning + sort)", "blend forward", "blend backward", "projection backward")
     lines = ["| configuration | threads | " + " | ".join(parts) + " | sum |", "|---|---|" + "---|" * (len(parts) + 1)]
-    limit = ["| configuration | threads | pairs evaluated (upper bound) | pairs/s (wall) | pairs per CPU-second | "
-             "est. GFLOP/s (wall) | vs sgemm peak | vs nominal peak | est. GFLOP per CPU-second vs 1-core nominal |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    limit = ["| configuration | threads | blended pairs (hits) | blend forward CPU time per hit | cycles per hit "
+             "(nominal clock) | channel FLOPs per hit | channel GFLOP per CPU-second vs 1-core nominal |",
+             "|---|---|---|---|---|---|---|"]
     info = doc.get("machine", {})
     mhz = info.get("cpu_mhz") or 0.0
     lanes = 16 if info.get("avx512") else 8
@@ -141,18 +140,17 @@ def _breakdown(runs, doc):
         total = sum(ts)
         lines.append(f"| {r['label']} | {r['threads']} | " +
                      " | ".join(f"{_fmt_t(t)} ({100 * t / total:.0f}%)" for t in ts) + f" | {_fmt_t(total)} |")
-        blend = res["parts"]["blend forward"]["median_s"]
-        pairs = res["pair_upper_bound"]
-        flops = pairs * (BLEND_FLOPS_PER_PAIR_BASE + 2 * res["blend_channels"])
-        gflops = flops / blend / 1e9
-        sgemm = doc.get("sgemm_gflops", {}).get(str(r["threads"]))
-        nominal = r["threads"] * mhz * 1e6 * lanes * 2 * 2 / 1e9  # 2 FMA units x (mul + add)
-        blend_cpu = res["parts"]["blend forward"].get("median_cpu_s") or blend
-        gflops_cpu = flops / blend_cpu / 1e9
-        core = nominal / r["threads"] if nominal else 0
-        limit.append(f"| {r['label']} | {r['threads']} | {pairs:.3g} | {pairs / blend:.3g} | {pairs / blend_cpu:.3g} | "
-                     f"{gflops:.1f} | {f'{100 * gflops / sgemm:.0f}% of {sgemm:.0f}' if sgemm else '–'} | "
-                     f"{f'{100 * gflops / nominal:.0f}% of {nominal:.0f}' if nominal else '–'} | "
+        hits = res.get("n_hits", -1)
+        # One thread only: with two, a render this small leaves a thread spinning, which CPU time counts.
+        if hits is None or hits <= 0 or r["threads"] != 1:
+            continue
+        blend_cpu = res["parts"]["blend forward"].get("median_cpu_s") or res["parts"]["blend forward"]["median_s"]
+        per_hit = blend_cpu / hits  # CPU seconds (all threads) per blended pair
+        channel_flops = 2 * res["blend_channels"]  # one multiply-add per channel and hit
+        core = mhz * 1e6 * lanes * 2 * 2 / 1e9  # one core: 2 FMA units x (mul + add) x lanes
+        gflops_cpu = hits * channel_flops / blend_cpu / 1e9
+        limit.append(f"| {r['label']} | {r['threads']} | {hits:.3g} | {per_hit * 1e9:.1f} ns | "
+                     f"{f'{per_hit * mhz * 1e6:.0f}' if mhz else '–'} | {channel_flops} | "
                      f"{f'{gflops_cpu:.1f} = {100 * gflops_cpu / core:.0f}% of {core:.0f}' if core else '–'} |")
     return "\n".join(lines), "\n".join(limit)
 
@@ -299,12 +297,13 @@ def write_report(doc: dict, out: str) -> str:
         "",
         "## Blend loop against the machine's limit",
         "",
-        "Pairs = intersections × tile pixels (every pixel of a tile against its whole list: an upper bound on "
-        "the work, since pixels stop early at T < 1e-4 and border tiles are partial). FLOPs per pair ≈ "
-        f"{BLEND_FLOPS_PER_PAIR_BASE} + 2·channels (offset 2, σ ~6, exp ~10, α and the 1/255 test ~3, T update 2, "
-        "then one multiply-add per channel). 'sgemm peak' is the FP32 GFLOP/s torch's "
-        "MKL reaches on a 2048² matrix product at the same thread count (measured in this run: "
-        f"{doc.get('sgemm_gflops')}); 'nominal' is cores × clock × SIMD lanes × 2 FMA units × 2.",
+        "One thread. Hits are the (pixel, Gaussian) pairs the blend actually composites: the length of the forward's hit "
+        "log, counted one scene at a time. Per hit, the forward evaluates σ, exp and α on its pixel's lane "
+        "(with the other lanes of the row vector, and the rows it skips), updates T, compacts the hit and adds "
+        "w·c to every channel. 'Channel FLOPs' counts only that last multiply-add per channel, the part that "
+        "grows with D; the per-hit cycles against the channel FLOPs at one core's nominal peak (clock × SIMD "
+        "lanes × 2 FMA units × 2) say how far the loop is from the machine's limit. sgemm GFLOP/s of torch's MKL "
+        f"on a 2048² product in this run, for scale: {doc.get('sgemm_gflops')}.",
         "",
         limit_table,
         "",
