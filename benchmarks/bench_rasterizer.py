@@ -199,19 +199,19 @@ def _breakdown(cfg: dict, scene: dict, torch) -> dict:
 
 
 def _count_hits(ops, m2d, con, feats, opac, dep, rad, S, C, W, H, ts) -> int:
-    """Blended (pixel, Gaussian) pairs: the length of the forward's hit log, one scene at a time (a
-    scene's log fits even where the whole batch's is not kept; hits do not depend on batching)."""
+    """Blended (pixel, Gaussian) pairs: the length of the forward's hit log, one image at a time (an
+    image's log fits even where a batch's is not kept; hits do not depend on batching)."""
     total = 0
-    for s in range(S):
-        sl = slice(s * C, (s + 1) * C)
-        m, c, d = m2d[sl], con[sl], dep[sl]
+    for i in range(S * C):
+        s = i // C
+        m, c, d = m2d[i:i + 1], con[i:i + 1], dep[i:i + 1]
         o = opac[s:s + 1]
         f = None if feats is None else feats[s:s + 1]
-        offsets, ids = ops.intersect_tiles(m, c, o, d, rad[sl], W, H, ts)
+        offsets, ids = ops.intersect_tiles(m, c, o, d, rad[i:i + 1], W, H, ts)
         log = ops.rasterize_to_pixels(m, c, f, o, None if f is not None else d, None, offsets, ids, W, H, ts, 0,
                                       False, True)[4:]
         if log[0].numel() == 0:
-            return -1  # not kept even for one scene: no count
+            return -1  # not kept even for one image: no count
         total += int(log[1].numel())
     return total
 
