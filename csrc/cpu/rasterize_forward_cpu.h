@@ -34,6 +34,25 @@ inline void topk_insert(T* kw, int32_t* kid, int32_t& count, int64_t K, T w, int
   kid[pos] = id;
 }
 
+// A compile-time channel count (kD <= 4) without top-K accumulates the weighted channels of a row's
+// lanes straight into a planar tile accumulator ([kD + depth, TS * TS]), a few vector FMAs per row,
+// instead of one scalar update per hit from the hit list.
+template <typename T, int TS, int kD>
+struct RowAccumulator {
+  bool compact;       // hits still wanted (the hit log)
+  T* acc;             // [kD (+ 1 with depth), TS * TS]
+  const T* c;         // the Gaussian's colour row
+  T z;                // its depth
+  bool depth;
+  template <typename V>
+  void row(int64_t ly, int64_t x, V w) {
+    using L = Lanes<T, kBlendLanes<T, TS>>;
+    T* base = acc + ly * TS + x;
+    for (int d = 0; d < kD; ++d) L::store(base + d * TS * TS, L::load(base + d * TS * TS) + w * c[d]);
+    if (depth) L::store(base + kD * TS * TS, L::load(base + kD * TS * TS) + w * z);
+  }
+};
+
 // One tile size (TS) and channel count class (kD, see channels.h) of the forward.
 template <typename T, int TS, int kD, typename ParallelFor>
 void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t K, T* out_colors,
@@ -55,12 +74,18 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     // neither aligned nor contiguous, and the per-hit loads and stores would straddle cache lines.
     const int64_t Dp = kD > 0 ? kD : (D + kBlock<T> - 1) / kBlock<T> * kBlock<T>;
     std::vector<T, AlignedAllocator<T>> acc(TS * TS * Dp), accd(TS * TS);
+    const bool row_mode = kD > 0 && K == 0;
+    std::vector<T, AlignedAllocator<T>> planar(row_mode ? (kD + 1) * TS * TS : 0);
     for (int64_t item = begin; item < end; ++item) {
       const auto [image, x0, y0, tw, th] = a.tile_rect(item);
       g.gather(a, &ext, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
       st.reset(tw, th);
-      std::fill(acc.begin(), acc.begin() + (th * TS) * Dp, T(0));
-      std::fill(accd.begin(), accd.end(), T(0));
+      if (row_mode) {
+        std::fill(planar.begin(), planar.end(), T(0));
+      } else {
+        std::fill(acc.begin(), acc.begin() + (th * TS) * Dp, T(0));
+        std::fill(accd.begin(), accd.end(), T(0));
+      }
       for (int64_t ly = 0; ly < th; ++ly)
         for (int64_t lx = 0; lx < tw; ++lx) {
           const int64_t p = ly * TS + lx;
@@ -81,6 +106,12 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
           chunk->hits->ensure(chunk->size + kHitCapacity<TS>, chunk->size);
           hits = chunk->hits->arrays().offset(chunk->size);
           log->entry_start()[e0 + k] = chunk->size;
+        }
+        if (row_mode) {
+          const RowAccumulator<T, TS, kD> rows{chunk != nullptr, planar.data(), g.col[k], g.z[k], depth};
+          const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, st, hits, rows);
+          if (chunk) chunk->size += nh;
+          continue;
         }
         const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, st, hits);
         if (chunk) chunk->size += nh;
@@ -104,13 +135,17 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
           const int64_t p = ly * TS + lx;
           const T trans = st.final_trans(p), alpha = T(1) - trans;
           T* o = out_colors + pix[p] * Dout;
-          const T* src = acc.data() + p * Dp;
-          if (bg) {
+          if (row_mode) {
+            for (int64_t d = 0; d < D; ++d) o[d] = planar[d * TS * TS + p] + (bg ? trans * bg[d] : T(0));
+          } else if (bg) {
+            const T* src = acc.data() + p * Dp;
             for (int64_t d = 0; d < D; ++d) o[d] = src[d] + trans * bg[d];
           } else {
+            const T* src = acc.data() + p * Dp;
             std::copy(src, src + D, o);
           }
-          if (depth) o[D] = a.expected_depth ? accd[p] / std::max(alpha, T(kExpectedDepthMinAlpha)) : accd[p];
+          const T dsum = row_mode ? planar[D * TS * TS + p] : accd[p];
+          if (depth) o[D] = a.expected_depth ? dsum / std::max(alpha, T(kExpectedDepthMinAlpha)) : dsum;
           out_alphas[pix[p]] = alpha;
         }
     }

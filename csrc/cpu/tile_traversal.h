@@ -13,6 +13,7 @@
 #include <cstdint>
 #include <cstring>
 #include <memory>
+#include <type_traits>
 #include <vector>
 
 #include "cpu/constants.h"
@@ -90,20 +91,34 @@ inline T hit_alpha(T opacity, T gauss) {
   return std::min(T(kAlphaMax), opacity * gauss);
 }
 
+// Lanes of one blend row vector: 64 bytes, or the whole tile row when that is narrower.
+template <typename T, int TS>
+constexpr int kBlendLanes = TS < int(64 / sizeof(T)) ? TS : int(64 / sizeof(T));
+
 // Room a hit buffer needs for one blend_gaussian call: TS * TS hits plus the compaction's slack.
 template <int TS>
 constexpr int64_t kHitCapacity = TS * TS + 64;
 
+// What blend_gaussian does with a row's weights besides compacting its hits: nothing (the backward's
+// replay, and a forward that consumes hit lists). Its own sink type per use (see the forward's
+// RowAccumulator): `compact` says whether the hits are still compacted, and row(ly, x, w) gets the
+// weights w = alpha T of row ly's lanes x .. x + W - 1 (0 where no hit).
+struct NoRowSink {
+  bool compact = true;
+  template <typename V>
+  void row(int64_t, int64_t, V) {}
+};
+
 // Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS; the
-// buffer needs kHitCapacity<TS>) to `hits` and returns their number. (px0, py0) is the centre of
-// the tile's first pixel. A row of the Gaussian's box is evaluated in W-lane vectors covering the
-// box's columns; lanes outside the box are masked. Hits come grouped by lane vector, then by row
-// (each pixel at most once). Kept out of line so that forward and backward run the very same
-// instructions.
-template <typename T, int TS>
+// buffer needs kHitCapacity<TS>) to `hits` unless rows.compact is false, and returns their number.
+// (px0, py0) is the centre of the tile's first pixel. A row of the Gaussian's box is evaluated in
+// W-lane vectors covering the box's columns; lanes outside the box are masked. Hits come grouped by
+// lane vector, then by row (each pixel at most once). Kept out of line, one body for every row sink,
+// so that forward and backward run the same transmittance arithmetic (ctest checks the bits).
+template <typename T, int TS, typename RowSink = NoRowSink>
 GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
-                                           const HitArrays<T>& hits) {
-  constexpr int W = TS < int(64 / sizeof(T)) ? TS : int(64 / sizeof(T));
+                                           const HitArrays<T>& hits, RowSink rows = RowSink{}) {
+  constexpr int W = kBlendLanes<T, TS>;
   using L = Lanes<T, W>;
   using V = typename L::V;
   using M = typename L::M;
@@ -131,8 +146,10 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
       const M hit = live & ~stop;
       L::store(row, stop ? -t : (hit ? next : t));
       stopped += count_true<T, W>(stop);
-      nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hits.p + nh, gauss, hits.gauss + nh, t,
-                                 hits.trans + nh);
+      if constexpr (!std::is_same_v<RowSink, NoRowSink>) rows.row(ly, x, hit ? alpha * t : L::broadcast(T(0)));
+      if (rows.compact)
+        nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hits.p + nh, gauss, hits.gauss + nh, t,
+                                   hits.trans + nh);
     };
     // Two rows per step: their exps are independent, and side by side the core overlaps them (one
     // row's dependency chain is far longer than its instruction count).

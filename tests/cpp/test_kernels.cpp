@@ -195,7 +195,13 @@ void test_dense_agreement_and_topk(int64_t tile, int64_t D) {
   Scene2D s = random_scene(60, D, 37, 29, tile, 1234 + unsigned(tile) + unsigned(D), true);
   const int64_t K = 4;
   const Render r = render(s, K, SerialFor{});
+  // Without top-K a small D accumulates whole rows (RowAccumulator) instead of hit lists: the same
+  // render to rounding.
+  const Render r0 = render(s, 0, SerialFor{});
   double max_err = 0;
+  for (size_t i = 0; i < r.colors.size(); ++i) max_err = std::max(max_err, std::abs(r0.colors[i] - r.colors[i]));
+  EXPECT(max_err < 1e-12 && r0.alphas == r.alphas, "render without top-K differs by %g", max_err);
+  max_err = 0;
   int topk_bad = 0, nonempty = 0;
   for (int64_t y = 0; y < s.H; ++y)
     for (int64_t x = 0; x < s.W; ++x) {
@@ -378,8 +384,8 @@ void test_projection_values() {
   EXPECT(rad[0] == 0 && m2[0] == 0 && con[0] == 0 && dep[0] < 0, "Gaussian behind the camera not culled");
 }
 
-void test_thread_independence() {
-  Scene2D s = random_scene(300, 5, 70, 50, 16, 5, true);
+void test_thread_independence(int64_t D) {
+  Scene2D s = random_scene(300, D, 70, 50, 16, 5, true);
   s.I = 1;
   const Render r1 = render(s, 3, SerialFor{});
   const Render r2 = render(s, 3, ThreadsFor{2});
@@ -495,7 +501,8 @@ int main() {
   test_intersection_order();
   test_projection_values();
   test_backward_finite_differences();
-  test_thread_independence();
+  test_thread_independence(5);  // run-time channel count: hit lists
+  test_thread_independence(3);  // compile-time D: row accumulation in the forward, fused backward
   if (g_failures) {
     std::fprintf(stderr, "%d failure(s)\n", g_failures);
     return 1;
