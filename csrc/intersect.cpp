@@ -52,11 +52,12 @@ std::tuple<at::Tensor, at::Tensor> intersect_tiles(const at::Tensor& means2d_in,
     a.depths = depths.data_ptr<scalar_t>();
     a.radii = radii.data_ptr<int32_t>();
     a.width = width; a.height = height; a.tile_size = tile_size;
-    cpu::intersect_count(a, counts.data_ptr<int64_t>(), AtParallelFor{});
+    cpu::IntersectScratch scratch;  // the count pass's sorted rectangles, reused by the fill pass
+    cpu::intersect_count(a, counts.data_ptr<int64_t>(), scratch, AtParallelFor{});
     const int64_t M = cpu::exclusive_scan(counts.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), counts.numel());
     TORCH_CHECK(M < (int64_t(1) << 62), "too many tile intersections: ", M);
     flat_ids = at::empty({M}, means2d.options().dtype(at::kInt));
-    cpu::intersect_fill(a, offsets.data_ptr<int64_t>(), flat_ids.data_ptr<int32_t>(), AtParallelFor{});
+    cpu::intersect_fill(a, offsets.data_ptr<int64_t>(), scratch, flat_ids.data_ptr<int32_t>(), AtParallelFor{});
   });
   return {offsets, flat_ids};
 }

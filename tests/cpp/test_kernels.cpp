@@ -3,7 +3,7 @@
 //
 // - a single Gaussian's render against the closed form;
 // - the tiled render against a dense evaluation of SPEC §2's rules (every pixel x every Gaussian);
-// - intersection order (tile, depth, index) and completeness;
+// - intersection order (tile, depth, index) and completeness; the depth sort against a stable sort;
 // - top-K against a sort of the dense weights;
 // - projection against hand-computed values;
 // - analytic backward (rasterize + projection) against central finite differences in double;
@@ -14,6 +14,7 @@
 #include <cstdlib>
 #include <functional>
 #include <limits>
+#include <numeric>
 #include <random>
 #include <thread>
 #include <vector>
@@ -78,10 +79,11 @@ Binned bin(const Scene2D& s, PF pf) {
   std::vector<int64_t> counts(s.I * tiles);
   Binned b;
   b.offsets.resize(s.I * tiles);
-  intersect_count(a, counts.data(), pf);
+  IntersectScratch scratch;
+  intersect_count(a, counts.data(), scratch, pf);
   const int64_t M = exclusive_scan(counts.data(), b.offsets.data(), counts.size());
   b.ids.resize(M);
-  intersect_fill(a, b.offsets.data(), b.ids.data(), pf);
+  intersect_fill(a, b.offsets.data(), scratch, b.ids.data(), pf);
   return b;
 }
 
@@ -245,6 +247,35 @@ void test_intersection_order() {
   EXPECT(!b.ids.empty(), "no intersections");
   EXPECT(bad_order == 0, "%d adjacent entries out of (depth, index) order", bad_order);
   EXPECT(missing == 0, "%d (tile, Gaussian) pairs missing or wrongly present", missing);
+}
+
+// sort_blend_order (radix sort above 64 items, insertion sort below) against a stable comparison
+// sort: ties by index, negative depths, -0.0 == +0.0, exponents far apart.
+template <typename T>
+void test_blend_order_sort() {
+  using S = DepthSorter<T>;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> U(0, 1);
+  int bad = 0;
+  for (int64_t n : {0, 1, 2, 5, 64, 65, 300, 3000})
+    for (int mode = 0; mode < 4; ++mode) {
+      std::vector<T> dep(n);
+      for (auto& d : dep) {
+        const double u = U(rng);
+        d = mode == 0 ? T(0.01 + 10 * u)
+            : mode == 1 ? T(std::floor(5 * u) - 2)  // many ties, negatives
+            : mode == 2 ? (u < 0.5 ? T(-0.0) : (u < 0.75 ? T(0.0) : T(u - 0.875)))
+                        : T(std::ldexp(u - 0.5, int(rng() % 120) - 60));
+      }
+      std::vector<typename S::Item> items(2 * n + 1);
+      for (int64_t k = 0; k < n; ++k) items[k] = S::make(dep[k], k);
+      const auto* sorted = sort_blend_order<T>(items.data(), items.data() + n, n);
+      std::vector<int64_t> want(n);
+      std::iota(want.begin(), want.end(), int64_t(0));
+      std::stable_sort(want.begin(), want.end(), [&](int64_t l, int64_t r) { return dep[l] < dep[r]; });
+      for (int64_t k = 0; k < n; ++k) bad += S::index(sorted[k]) != want[k];
+    }
+  EXPECT(bad == 0, "sort_blend_order<%s>: %d entries differ from a stable sort by depth", sizeof(T) == 4 ? "float" : "double", bad);
 }
 
 // 3D scene for projection + backward tests: S = 1, C cameras.
@@ -449,6 +480,8 @@ int main() {
   for (int64_t tile : {8, 16, 32})
     for (int64_t D : {1, 3, 64, 129}) test_dense_agreement_and_topk(tile, D);
   test_intersection_order();
+  test_blend_order_sort<float>();
+  test_blend_order_sort<double>();
   test_projection_values();
   test_backward_finite_differences();
   test_thread_independence();
