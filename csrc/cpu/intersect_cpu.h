@@ -7,12 +7,17 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <memory>
 #include <numeric>
 #include <utility>
 #include <vector>
 
 #include "cpu/constants.h"
+
+#if defined(__AVX512F__) || defined(__AVX__)
+#include <immintrin.h>
+#endif
 
 namespace geal_splat {
 namespace cpu {
@@ -68,6 +73,14 @@ struct TileRect {
   int32_t x0, x1, y0, y1;
 };
 
+// log2(tile_size), or -1 when it is not a power of two.
+inline int tile_shift_of(int64_t tile_size) {
+  if (tile_size <= 0 || (tile_size & (tile_size - 1)) != 0) return -1;
+  int s = 0;
+  while ((int64_t(1) << s) < tile_size) ++s;
+  return s;
+}
+
 // Tile rectangle of a Gaussian with mean (mx, my), conic (qa, qb, qc) and sigma threshold L (see
 // sigma_threshold); false when it touches no tile. The extent is conservative and opacity aware
 // (see conic_extent), so every pixel where alpha >= 1/255 lies in a listed tile. tile_shift is
@@ -90,11 +103,165 @@ inline bool tile_rect(double mx, double my, double qa, double qb, double qc, dou
   return true;
 }
 
-inline int tile_shift_of(int64_t tile_size) {
-  if (tile_size <= 0 || (tile_size & (tile_size - 1)) != 0) return -1;
-  int s = 0;
-  while ((int64_t(1) << s) < tile_size) ++s;
-  return s;
+
+#if defined(__AVX512F__) || defined(__AVX__)
+// Gaussians per vector in tile_rects: the double lanes of one AVX-512 / AVX register. Square root,
+// rounding and fused multiply-add come from intrinsics: GCC keeps std::sqrt scalar (math errno: a
+// call for negative arguments), and vector-extension types have no rounding or fma operators.
+#if defined(__AVX512F__)
+constexpr int kRectLanes = 8;
+#else
+constexpr int kRectLanes = 4;
+#endif
+namespace rect_lanes {
+typedef double V __attribute__((vector_size(kRectLanes * 8)));
+typedef int64_t M __attribute__((vector_size(kRectLanes * 8)));  // comparison results: -1 true, 0 false
+typedef int32_t I __attribute__((vector_size(kRectLanes * 4)));
+#if defined(__AVX512F__)
+using Native = __m512d;
+// The masked forms with every lane set: the unmasked ones pass an undefined vector that trips GCC
+// 12's -Wmaybe-uninitialized.
+inline Native sqrt_(Native x) { return _mm512_mask_sqrt_pd(x, 0xff, x); }
+inline Native ceil_(Native x) { return _mm512_mask_roundscale_pd(x, 0xff, x, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC); }
+inline Native floor_(Native x) { return _mm512_mask_roundscale_pd(x, 0xff, x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC); }
+inline Native fmadd_(Native a, Native b, Native c) { return _mm512_fmadd_pd(a, b, c); }
+inline Native fmsub_(Native a, Native b, Native c) { return _mm512_fmsub_pd(a, b, c); }
+#else
+using Native = __m256d;
+inline Native sqrt_(Native x) { return _mm256_sqrt_pd(x); }
+inline Native ceil_(Native x) { return _mm256_round_pd(x, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC); }
+inline Native floor_(Native x) { return _mm256_round_pd(x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC); }
+#if defined(__FMA__)
+inline Native fmadd_(Native a, Native b, Native c) { return _mm256_fmadd_pd(a, b, c); }
+inline Native fmsub_(Native a, Native b, Native c) { return _mm256_fmsub_pd(a, b, c); }
+#endif
+#endif
+inline Native native(V x) {
+  Native n;
+  std::memcpy(&n, &x, sizeof(n));
+  return n;
+}
+inline V lanes(Native n) {
+  V x;
+  std::memcpy(&x, &n, sizeof(n));
+  return x;
+}
+inline V sqrt(V x) { return lanes(sqrt_(native(x))); }
+inline V ceil(V x) { return lanes(ceil_(native(x))); }
+inline V floor(V x) { return lanes(floor_(native(x))); }
+// a * b + c and a * b - c, rounded once where the target has FMA (as GCC contracts the scalar
+// expressions there), else twice.
+#if defined(__AVX512F__) || defined(__FMA__)
+inline V fmadd(V a, V b, V c) { return lanes(fmadd_(native(a), native(b), native(c))); }
+inline V fmsub(V a, V b, V c) { return lanes(fmsub_(native(a), native(b), native(c))); }
+#else
+inline V fmadd(V a, V b, V c) { return a * b + c; }
+inline V fmsub(V a, V b, V c) { return a * b - c; }
+#endif
+inline V load(const double* p) {
+  V v;
+  std::memcpy(&v, p, sizeof(V));
+  return v;
+}
+inline M load(const int64_t* p) {
+  M v;
+  std::memcpy(&v, p, sizeof(M));
+  return v;
+}
+inline void store(int32_t* p, I v) { std::memcpy(p, &v, sizeof(I)); }
+// pixel_range on lanes, in two steps: ok &= whether the range is non-empty; then, once ok is
+// final for both axes, the range clipped to [0, hi] in tiles (0 for lanes that are not ok).
+struct PixelRange {
+  V j0, j1;
+};
+inline PixelRange pixel_range(V m, V r, double hi, M& ok) {
+  const V j0 = ceil(m - r - 0.5), j1 = floor(m + r - 0.5);
+  ok &= (j1 >= 0.0) & (j0 <= hi) & ~(j0 > j1);
+  return {j0, j1};
+}
+// Tiles [t0, t1) of the clipped pixel range: floor(p / tile_size), exact in double for pixel
+// indices below 2^53 / tile_size (p * (1 / tile_size) is the same for a power of two).
+inline void tile_range(PixelRange p, double hi, M ok, bool pow2, double tile, I& t0, I& t1) {
+  const V zero = {};
+  // std::max(j0, 0.0) and std::min(j1, hi), as selects.
+  const V p0 = ok ? (p.j0 < 0.0 ? zero : p.j0) : zero, p1 = ok ? (hi < p.j1 ? zero + hi : p.j1) : zero;
+  const V q0 = pow2 ? p0 * (1.0 / tile) : p0 / tile, q1 = pow2 ? p1 * (1.0 / tile) : p1 / tile;
+  t0 = __builtin_convertvector(floor(q0), I);
+  t1 = __builtin_convertvector(floor(q1), I) + (__builtin_convertvector(ok, I) & 1);
+}
+}  // namespace rect_lanes
+#else
+constexpr int kRectLanes = 1;  // no AVX: tile_rect one Gaussian at a time
+#endif
+
+// Tile rectangles of one image's Gaussians [0, n), as columns x0, x1, y0, y1 (each with room for
+// n rounded up to kRectLanes): Gaussian k's rectangle, or the empty one at tile 0 (all four 0)
+// when it touches no tile or radii[k] <= 0; so x1[k] > x0[k] exactly when it is listed.
+// With AVX / AVX-512: tile_rect's operations on kRectLanes Gaussians at once, with the roundings
+// spelled out. Where the target has FMA, GCC fuses a product into an add in conic_extent, and which
+// product of det = qa qc - qb qb it fuses depends on the surrounding code (the old scalar binning,
+// as GCC 12 -O3 -march=native compiled it, fused qa qc; the rasterizer's GaussianExtents<double>
+// fuses qb qb). The lanes name the form that the binning had, so its output keeps the same bits:
+// det = fma(qa, qc, -qb qb), r = fma(sqrt(...), 1 + 1e-6, 1e-3). For float inputs both products are
+// exact in double, so every form of det agrees. ctest checks the lanes against these formulas on
+// means a few ulps from pixel-centre boundaries.
+template <typename T>
+void tile_rects(const T* means2d, const T* conics, const double* thr, const int32_t* radii, int64_t n, int64_t width,
+                int64_t height, int64_t tile_size, int32_t* x0, int32_t* x1, int32_t* y0, int32_t* y1) {
+#if defined(__AVX512F__) || defined(__AVX__)
+  using namespace rect_lanes;
+  constexpr int W = kRectLanes;
+  constexpr int64_t kBlock = 256;
+  const double hx = double(width - 1), hy = double(height - 1), tile = double(tile_size);
+  const bool pow2 = tile_shift_of(tile_size) >= 0;
+  // One block of inputs as columns of doubles (a loop GCC vectorises), so that the vector loop
+  // loads whole lanes; lanes past n are padding with radii 0.
+  alignas(64) double mx[kBlock], my[kBlock], qa[kBlock], qb[kBlock], qc[kBlock], L[kBlock];
+  alignas(64) int64_t vis[kBlock];
+  for (int64_t k0 = 0; k0 < n; k0 += kBlock) {
+    const int64_t b = std::min(kBlock, n - k0), bw = (b + W - 1) / W * W;
+    const T* m = means2d + k0 * 2;
+    const T* q = conics + k0 * 3;
+    for (int64_t k = 0; k < b; ++k) {
+      mx[k] = m[k * 2 + 0]; my[k] = m[k * 2 + 1];
+      qa[k] = q[k * 3 + 0]; qb[k] = q[k * 3 + 1]; qc[k] = q[k * 3 + 2];
+      L[k] = thr[k0 + k];
+      vis[k] = radii[k0 + k] > 0 ? -1 : 0;
+    }
+    for (int64_t k = b; k < bw; ++k) mx[k] = my[k] = qa[k] = qb[k] = qc[k] = L[k] = vis[k] = 0;
+    for (int64_t k = 0; k < bw; k += W) {
+      // conic_extent
+      const V a = load(qa + k), b = load(qb + k), c = load(qc + k), l = load(L + k);
+      const V det = fmsub(a, c, b * b);
+      const V rx = fmadd(rect_lanes::sqrt(2.0 * l * (c / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
+      const V ry = fmadd(rect_lanes::sqrt(2.0 * l * (a / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
+      constexpr double kMax = std::numeric_limits<double>::max();  // |r| <= max: std::isfinite
+      M ok = load(vis + k) & (l >= 0.0) & (det > 0.0) & (a > 0.0) & (rx <= kMax) & (rx >= -kMax) & (ry <= kMax) &
+             (ry >= -kMax);
+      const PixelRange px = rect_lanes::pixel_range(load(mx + k), rx, hx, ok);
+      const PixelRange py = rect_lanes::pixel_range(load(my + k), ry, hy, ok);
+      I tx0, tx1, ty0, ty1;
+      tile_range(px, hx, ok, pow2, tile, tx0, tx1);
+      tile_range(py, hy, ok, pow2, tile, ty0, ty1);
+      store(x0 + k0 + k, tx0);
+      store(x1 + k0 + k, tx1);
+      store(y0 + k0 + k, ty0);
+      store(y1 + k0 + k, ty1);
+    }
+  }
+#else
+  // No FMA without AVX, so no contraction either: tile_rect's bits.
+  const int shift = tile_shift_of(tile_size);
+  for (int64_t k = 0; k < n; ++k) {
+    TileRect r;
+    if (radii[k] > 0 && tile_rect(means2d[k * 2 + 0], means2d[k * 2 + 1], conics[k * 3 + 0], conics[k * 3 + 1],
+                                  conics[k * 3 + 2], thr[k], width, height, tile_size, shift, r)) {
+      x0[k] = r.x0; x1[k] = r.x1; y0[k] = r.y0; y1[k] = r.y1;
+    } else {
+      x0[k] = x1[k] = y0[k] = y1[k] = 0;
+    }
+  }
+#endif
 }
 
 // Unsigned integer keys in the order of finite floats / doubles: negatives have all bits flipped,
@@ -206,7 +373,6 @@ inline int64_t images_grain(const IntersectArgs<T>& a) {
 template <typename T, typename ParallelFor>
 void intersect_count(const IntersectArgs<T>& a, int64_t* counts, IntersectScratch& s, ParallelFor&& pf) {
   const int64_t tx = a.tiles_x(), tiles = tx * a.tiles_y();
-  const int shift = tile_shift_of(a.tile_size);
   s.ids.reset(new int32_t[a.I * a.N]);
   s.rects.reset(new TileRect[a.I * a.N]);
   s.visible.assign(a.I, 0);
@@ -217,27 +383,40 @@ void intersect_count(const IntersectArgs<T>& a, int64_t* counts, IntersectScratc
   });
   using Sorter = DepthSorter<T>;
   using Item = typename Sorter::Item;
+  const int64_t gx = tx + 1, grid = gx * (a.tiles_y() + 1);
   pf(a.I, images_grain(a), [&](int64_t begin, int64_t end) {
     std::unique_ptr<Item[]> items(new Item[2 * a.N]);
-    std::unique_ptr<TileRect[]> by_index(new TileRect[a.N]);  // rectangle of Gaussian n
+    // Columns x0, x1, y0, y1 of Gaussian n's tile rectangle (tile_rects).
+    const int64_t cols = (a.N + kRectLanes - 1) / kRectLanes * kRectLanes;
+    std::unique_ptr<int32_t[]> rc(new int32_t[4 * cols]);
+    int32_t *rx0 = rc.get(), *rx1 = rx0 + cols, *ry0 = rx1 + cols, *ry1 = ry0 + cols;
+    // Tile counts as a 2D difference array [tiles_y + 1, tiles_x + 1] (+1 at two corners of a
+    // rectangle, -1 at the other two, then prefix sums): four updates per Gaussian and no loop over
+    // its tiles, whose 1 or 2 x 1 or 2 shapes mispredict.
+    std::unique_ptr<int64_t[]> diff(new int64_t[grid]);
     for (int64_t i = begin; i < end; ++i) {
-      int64_t* cnt = counts + i * tiles;
-      std::fill(cnt, cnt + tiles, int64_t(0));
-      const double* L = thr.get() + (i / (a.I / a.J)) * a.N;
-      const T* m = a.means2d + i * a.N * 2;
-      const T* q = a.conics + i * a.N * 3;
+      tile_rects(a.means2d + i * a.N * 2, a.conics + i * a.N * 3, thr.get() + (i / (a.I / a.J)) * a.N,
+                 a.radii + i * a.N, a.N, a.width, a.height, a.tile_size, rx0, rx1, ry0, ry1);
       const T* dep = a.depths + i * a.N;
-      const int32_t* rad = a.radii + i * a.N;
+      std::fill(diff.get(), diff.get() + grid, int64_t(0));
       int64_t nv = 0;
       for (int64_t n = 0; n < a.N; ++n) {
-        TileRect& r = by_index[n];
-        if (rad[n] <= 0 ||
-            !tile_rect(m[n * 2 + 0], m[n * 2 + 1], q[n * 3 + 0], q[n * 3 + 1], q[n * 3 + 2], L[n], a.width, a.height,
-                       a.tile_size, shift, r))
-          continue;
-        items[nv++] = Sorter::make(dep[n], n);
-        for (int64_t y = r.y0; y < r.y1; ++y)
-          for (int64_t x = r.x0; x < r.x1; ++x) cnt[y * tx + x] += 1;
+        // Not listed: the empty rectangle at tile 0, whose four updates cancel; items[nv] is
+        // overwritten by the next one.
+        diff[ry0[n] * gx + rx0[n]] += 1;
+        diff[ry0[n] * gx + rx1[n]] -= 1;
+        diff[ry1[n] * gx + rx0[n]] -= 1;
+        diff[ry1[n] * gx + rx1[n]] += 1;
+        items[nv] = Sorter::make(dep[n], n);
+        nv += rx1[n] > rx0[n];
+      }
+      int64_t* cnt = counts + i * tiles;
+      for (int64_t y = 0; y < a.tiles_y(); ++y) {
+        int64_t row = 0;
+        for (int64_t x = 0; x < tx; ++x) {
+          row += diff[y * gx + x];
+          cnt[y * tx + x] = row + (y > 0 ? cnt[(y - 1) * tx + x] : 0);
+        }
       }
       const Item* sorted = sort_blend_order<T>(items.get(), items.get() + a.N, nv);
       int32_t* ids = s.ids.get() + i * a.N;
@@ -245,7 +424,7 @@ void intersect_count(const IntersectArgs<T>& a, int64_t* counts, IntersectScratc
       for (int64_t k = 0; k < nv; ++k) {
         const int32_t n = Sorter::index(sorted[k]);
         ids[k] = n;
-        rects[k] = by_index[n];
+        rects[k] = {rx0[n], rx1[n], ry0[n], ry1[n]};
       }
       s.visible[i] = nv;
     }
@@ -277,8 +456,9 @@ void intersect_fill(const IntersectArgs<T>& a, const int64_t* offsets, const Int
       const TileRect* rects = s.rects.get() + i * a.N;
       for (int64_t k = 0; k < s.visible[i]; ++k) {
         const TileRect r = rects[k];
+        const int32_t id = ids[k];
         for (int64_t y = r.y0; y < r.y1; ++y)
-          for (int64_t x = r.x0; x < r.x1; ++x) flat_ids[cursor[y * tx + x]++] = ids[k];
+          for (int64_t x = r.x0; x < r.x1; ++x) flat_ids[cursor[y * tx + x]++] = id;
       }
     }
   });

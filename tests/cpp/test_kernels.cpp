@@ -4,6 +4,7 @@
 // - a single Gaussian's render against the closed form;
 // - the tiled render against a dense evaluation of SPEC §2's rules (every pixel x every Gaussian);
 // - intersection order (tile, depth, index) and completeness; the depth sort against a stable sort;
+//   vectorised tile rectangles against the scalar ones at pixel-centre boundaries;
 // - top-K against a sort of the dense weights;
 // - projection against hand-computed values;
 // - analytic backward (rasterize + projection) against central finite differences in double;
@@ -278,6 +279,74 @@ void test_blend_order_sort() {
   EXPECT(bad == 0, "sort_blend_order<%s>: %d entries differ from a stable sort by depth", sizeof(T) == 4 ? "float" : "double", bad);
 }
 
+// tile_rect with conic_extent's roundings spelled out as tile_rects documents them (fused where the
+// target has FMA; the compiler's own contraction of conic_extent varies with the surrounding code,
+// e.g. under the sanitizers).
+bool reference_tile_rect(double mx, double my, double qa, double qb, double qc, double L, int64_t W, int64_t H,
+                         int64_t tile, TileRect& r) {
+#if defined(__FMA__)
+  const double det = std::fma(qa, qc, -(qb * qb));
+  const auto extent = [&](double q) { return std::fma(std::sqrt(2.0 * L * (q / det)), 1.0 + 1e-6, 1e-3); };
+#else
+  const double det = qa * qc - qb * qb;
+  const auto extent = [&](double q) { return std::sqrt(2.0 * L * (q / det)) * (1.0 + 1e-6) + 1e-3; };
+#endif
+  if (!(L >= 0) || !(det > 0) || !(qa > 0)) return false;
+  const double rx = extent(qc), ry = extent(qa);
+  if (!std::isfinite(rx) || !std::isfinite(ry)) return false;
+  int64_t px0, px1, py0, py1;
+  if (!pixel_range(mx, rx, 0, W - 1, px0, px1) || !pixel_range(my, ry, 0, H - 1, py0, py1)) return false;
+  r = {int32_t(px0 / tile), int32_t(px1 / tile + 1), int32_t(py0 / tile), int32_t(py1 / tile + 1)};
+  return true;
+}
+
+// tile_rects (vectorised with AVX / AVX-512) against reference_tile_rect, on means a few ulps from
+// where m -+ r - 0.5 crosses a pixel centre, so that a one-ulp difference in the extent shows; tile
+// size 1 (pixel ranges), 16 and 12 (not a power of two).
+template <typename T>
+void test_tile_rects_boundaries(int64_t tile) {
+  std::mt19937 rng(11 + unsigned(tile));
+  std::uniform_real_distribution<double> U(0, 1);
+  const int64_t n = 100003, W = 37, H = 29;
+  std::vector<T> m2d, con;
+  std::vector<double> thr;
+  std::vector<int32_t> radii;
+  for (int64_t k = 0; k < n; ++k) {
+    const double sc = rng() % 4 == 0 ? 40 : 4;
+    const double sx = 0.2 + sc * U(rng), sy = 0.2 + sc * U(rng), rho = 1.98 * U(rng) - 0.99;
+    const double c00 = sx * sx, c11 = sy * sy, c01 = rho * sx * sy, det = c00 * c11 - c01 * c01;
+    con.push_back(T(c11 / det)); con.push_back(T(-c01 / det)); con.push_back(T(c00 / det));
+    if (k % 97 == 5) con[k * 3] = T(-1);  // not positive definite
+    const T o = T(k % 13 == 0 ? 0.0035 + 0.001 * U(rng) : U(rng));  // some below 1/255
+    thr.push_back(sigma_threshold(o));
+    double rx = 0, ry = 0;
+    conic_extent(con[k * 3], con[k * 3 + 1], con[k * 3 + 2], thr[k], rx, ry);
+    for (int d = 0; d < 2; ++d) {
+      const double r = d ? ry : rx;
+      const int64_t j = int64_t(rng() % ((d ? H : W) + 4)) - 2;
+      double v = rng() % 2 ? j + 0.5 + r : j + 0.5 - r;
+      for (int u = int(rng() % 7) - 3; u != 0; u += u > 0 ? -1 : 1) v = std::nextafter(v, u > 0 ? 1e300 : -1e300);
+      m2d.push_back(T(v));
+    }
+    radii.push_back(k % 17 == 0 ? 0 : 1);
+  }
+  const int64_t cols = n + 16;
+  std::vector<int32_t> x0(cols), x1(cols), y0(cols), y1(cols);
+  tile_rects(m2d.data(), con.data(), thr.data(), radii.data(), n, W, H, tile, x0.data(), x1.data(), y0.data(), y1.data());
+  int bad = 0, listed = 0;
+  for (int64_t k = 0; k < n; ++k) {
+    TileRect r{0, 0, 0, 0};
+    const bool ok = radii[k] > 0 && reference_tile_rect(m2d[k * 2], m2d[k * 2 + 1], con[k * 3], con[k * 3 + 1],
+                                                        con[k * 3 + 2], thr[k], W, H, tile, r);
+    if (!ok) r = {0, 0, 0, 0};
+    listed += ok;
+    bad += (x1[k] > x0[k]) != ok || r.x0 != x0[k] || r.x1 != x1[k] || r.y0 != y0[k] || r.y1 != y1[k];
+  }
+  EXPECT(listed > n / 2 && listed < n, "tile_rects test lists %d of %lld", listed, (long long)n);
+  EXPECT(bad == 0, "tile_rects<%s> tile %lld: %d of %lld rectangles differ from the reference",
+         sizeof(T) == 4 ? "float" : "double", (long long)tile, bad, (long long)n);
+}
+
 // 3D scene for projection + backward tests: S = 1, C cameras.
 struct Scene3D {
   int64_t C = 2, N = 0, D = 3, W = 24, H = 20;
@@ -482,6 +551,10 @@ int main() {
   test_intersection_order();
   test_blend_order_sort<float>();
   test_blend_order_sort<double>();
+  for (int64_t tile : {1, 16, 12}) {
+    test_tile_rects_boundaries<float>(tile);
+    test_tile_rects_boundaries<double>(tile);
+  }
   test_projection_values();
   test_backward_finite_differences();
   test_thread_independence();
