@@ -280,25 +280,40 @@ inline uint64_t order_key(double v) {
   return u ^ ((u >> 63) ? ~uint64_t(0) : (uint64_t(1) << 63));
 }
 
-// Stable LSD radix sort of n items by the 8-bit digits 0 .. Digits - 1 of digit(item, d), least
-// significant first; returns a or tmp, whichever holds the result. A digit that all items share is
-// skipped (the pass would move nothing): depths of one scene mostly share the exponent byte.
-template <int Digits, typename Item, typename Digit>
-Item* radix_sort(Item* a, Item* tmp, int64_t n, Digit digit) {
-  uint32_t hist[Digits][256] = {};  // n < 2^32 (the driver allows at most 2^31 - 1 Gaussians)
-  for (int64_t k = 0; k < n; ++k)
-    for (int d = 0; d < Digits; ++d) ++hist[d][digit(a[k], d)];
+// Stable LSD radix sort of n items by key(item) - lo (lo: the smallest key) in digits of 8 bits,
+// or 11 for large n where the passes cost more than the histograms, least significant first and
+// only as many as the range of the keys needs: the depths of one scene span a small part of the
+// float keys (24 bits of 32 for depths in [1, 5)). A digit that all items share is skipped (the
+// pass would move nothing). Returns a or tmp, whichever holds the result.
+template <typename Item, typename Key>
+Item* radix_sort(Item* a, Item* tmp, int64_t n, Key key) {
+  if (n < 2) return a;
+  uint64_t lo = key(a[0]), hi = lo;
+  for (int64_t k = 1; k < n; ++k) {
+    lo = std::min<uint64_t>(lo, key(a[k]));
+    hi = std::max<uint64_t>(hi, key(a[k]));
+  }
+  if (hi == lo) return a;  // one depth: already in index order
+  const int bits = n > 65536 ? 11 : 8, passes = (64 - __builtin_clzll(hi - lo) + bits - 1) / bits;
+  const int64_t buckets = int64_t(1) << bits;
+  const uint64_t mask = uint64_t(buckets - 1);
+  std::vector<uint32_t> hist(passes * buckets, 0);  // n < 2^32 (the driver allows < 2^31 Gaussians)
+  for (int64_t k = 0; k < n; ++k) {
+    const uint64_t v = key(a[k]) - lo;
+    for (int p = 0; p < passes; ++p) ++hist[p * buckets + ((v >> (p * bits)) & mask)];
+  }
   Item *src = a, *dst = tmp;
-  for (int d = 0; d < Digits; ++d) {
-    uint32_t* h = hist[d];
-    if (n == 0 || h[digit(src[0], d)] == uint32_t(n)) continue;
+  for (int p = 0; p < passes; ++p) {
+    uint32_t* h = hist.data() + p * buckets;
+    const int shift = p * bits;
+    if (h[((key(src[0]) - lo) >> shift) & mask] == uint32_t(n)) continue;
     uint32_t acc = 0;
-    for (int b = 0; b < 256; ++b) {
+    for (int64_t b = 0; b < buckets; ++b) {
       const uint32_t c = h[b];
       h[b] = acc;
       acc += c;
     }
-    for (int64_t k = 0; k < n; ++k) dst[h[digit(src[k], d)]++] = src[k];
+    for (int64_t k = 0; k < n; ++k) dst[h[((key(src[k]) - lo) >> shift) & mask]++] = src[k];
     std::swap(src, dst);
   }
   return src;
@@ -307,7 +322,7 @@ Item* radix_sort(Item* a, Item* tmp, int64_t n, Digit digit) {
 // Sorter of one image's visible Gaussians into blend order: increasing depth, ties by increasing
 // index (what a stable sort by depth of increasing indices gives). Items are pushed in increasing
 // index order. Float: one uint64 per item, the depth key above the index, so that one integer
-// compare orders (depth, index) and the radix sort runs over the four key bytes only.
+// compare orders (depth, index) and the radix sort runs over the key bits only.
 template <typename T>
 struct DepthSorter;
 
@@ -318,7 +333,7 @@ struct DepthSorter<float> {
   static int32_t index(Item v) { return int32_t(uint32_t(v)); }
   static bool less(Item l, Item r) { return l < r; }
   static Item* sort_large(Item* a, Item* tmp, int64_t n) {
-    return radix_sort<4>(a, tmp, n, [](Item v, int d) { return uint32_t(v >> (32 + 8 * d)) & 255u; });
+    return radix_sort(a, tmp, n, [](Item v) { return v >> 32; });
   }
 };
 
@@ -332,7 +347,7 @@ struct DepthSorter<double> {
   static int32_t index(const Item& v) { return int32_t(v.n); }
   static bool less(const Item& l, const Item& r) { return l.key < r.key || (l.key == r.key && l.n < r.n); }
   static Item* sort_large(Item* a, Item* tmp, int64_t n) {
-    return radix_sort<8>(a, tmp, n, [](const Item& v, int d) { return uint32_t(v.key >> (8 * d)) & 255u; });
+    return radix_sort(a, tmp, n, [](const Item& v) { return v.key; });
   }
 };
 
@@ -450,15 +465,44 @@ void intersect_fill(const IntersectArgs<T>& a, const int64_t* offsets, const Int
   const int64_t tx = a.tiles_x(), tiles = tx * a.tiles_y();
   pf(a.I, images_grain(a), [&](int64_t begin, int64_t end) {
     std::unique_ptr<int64_t[]> cursor(new int64_t[tiles]);
+    // Entries (tile, Gaussian) of a block of Gaussians in blend order, expanded before they are
+    // written out: most rectangles are 1 or 2 tiles by 1 or 2, in a random mix that a loop over
+    // the tiles of each mispredicts, so those write all four corners of a 2 x 2 block with the
+    // end of the list advanced only past the ones inside the rectangle.
+    constexpr int64_t kBlock = 512;
+    std::unique_ptr<int32_t[]> et(new int32_t[4 * kBlock]), eid(new int32_t[4 * kBlock]);
     for (int64_t i = begin; i < end; ++i) {
       std::copy(offsets + i * tiles, offsets + (i + 1) * tiles, cursor.get());
       const int32_t* ids = s.ids.get() + i * a.N;
       const TileRect* rects = s.rects.get() + i * a.N;
-      for (int64_t k = 0; k < s.visible[i]; ++k) {
-        const TileRect r = rects[k];
-        const int32_t id = ids[k];
-        for (int64_t y = r.y0; y < r.y1; ++y)
-          for (int64_t x = r.x0; x < r.x1; ++x) flat_ids[cursor[y * tx + x]++] = id;
+      for (int64_t k0 = 0; k0 < s.visible[i]; k0 += kBlock) {
+        const int64_t k1 = std::min(s.visible[i], k0 + kBlock);
+        int64_t e = 0;
+        for (int64_t k = k0; k < k1; ++k) {
+          const TileRect r = rects[k];
+          const int32_t id = ids[k], w = r.x1 - r.x0, h = r.y1 - r.y0, t = r.y0 * int32_t(tx) + r.x0;
+          if (w > 2 || h > 2) {  // after the entries before it (each tile lists in blend order)
+            for (int64_t j = 0; j < e; ++j) flat_ids[cursor[et[j]]++] = eid[j];
+            e = 0;
+            for (int64_t y = r.y0; y < r.y1; ++y)
+              for (int64_t x = r.x0; x < r.x1; ++x) flat_ids[cursor[y * tx + x]++] = id;
+            continue;
+          }
+          const int32_t bx = w == 2, by = h == 2;
+          et[e] = t;
+          eid[e] = id;
+          e += 1;
+          et[e] = t + 1;
+          eid[e] = id;
+          e += bx;
+          et[e] = t + int32_t(tx);
+          eid[e] = id;
+          e += by;
+          et[e] = t + int32_t(tx) + 1;
+          eid[e] = id;
+          e += bx & by;
+        }
+        for (int64_t j = 0; j < e; ++j) flat_ids[cursor[et[j]]++] = eid[j];
       }
     }
   });
