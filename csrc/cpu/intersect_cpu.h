@@ -122,8 +122,9 @@ using Native = __m512d;
 // The masked forms with every lane set: the unmasked ones pass an undefined vector that trips GCC
 // 12's -Wmaybe-uninitialized.
 inline Native sqrt_(Native x) { return _mm512_mask_sqrt_pd(x, 0xff, x); }
-inline Native ceil_(Native x) { return _mm512_mask_roundscale_pd(x, 0xff, x, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC); }
-inline Native floor_(Native x) { return _mm512_mask_roundscale_pd(x, 0xff, x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC); }
+constexpr int kCeil = _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC, kFloor = _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC;
+inline Native ceil_(Native x) { return _mm512_mask_roundscale_pd(x, 0xff, x, kCeil); }
+inline Native floor_(Native x) { return _mm512_mask_roundscale_pd(x, 0xff, x, kFloor); }
 inline Native fmadd_(Native a, Native b, Native c) { return _mm512_fmadd_pd(a, b, c); }
 inline Native fmsub_(Native a, Native b, Native c) { return _mm512_fmsub_pd(a, b, c); }
 #else
@@ -169,15 +170,26 @@ inline M load(const int64_t* p) {
   return v;
 }
 inline void store(int32_t* p, I v) { std::memcpy(p, &v, sizeof(I)); }
-// pixel_range on lanes, in two steps: ok &= whether the range is non-empty; then, once ok is
-// final for both axes, the range clipped to [0, hi] in tiles (0 for lanes that are not ok).
+// pixel_range on lanes for an extent known to lie in [rl, rh]: j0 = ceil(m - r - 0.5) and
+// j1 = floor(m + r - 0.5) from the ends that bound them (j0 decreases and j1 increases with r),
+// decided where both ends agree. With rl = rh, pixel_range's own values.
 struct PixelRange {
   V j0, j1;
+  M decided;
 };
-inline PixelRange pixel_range(V m, V r, double hi, M& ok) {
-  const V j0 = ceil(m - r - 0.5), j1 = floor(m + r - 0.5);
-  ok &= (j1 >= 0.0) & (j0 <= hi) & ~(j0 > j1);
-  return {j0, j1};
+inline PixelRange pixel_range(V m, V rh, V rl) {
+  const V j0 = ceil(m - rh - 0.5), j1 = floor(m + rl - 0.5);
+  const M same = (j0 == ceil(m - rl - 0.5)) & (j1 == floor(m + rh - 0.5));
+  return {j0, j1, same};
+}
+// ok &= the range meets [0, hi] (pixel_range's test).
+inline void restrict_to(const PixelRange& p, double hi, M& ok) {
+  ok &= (p.j1 >= 0.0) & (p.j0 <= hi) & ~(p.j0 > p.j1);
+}
+inline bool any_false(M m) {
+  for (int j = 0; j < kRectLanes; ++j)
+    if (!m[j]) return true;
+  return false;
 }
 // Tiles [t0, t1) of the clipped pixel range: floor(p / tile_size), exact in double for pixel
 // indices below 2^53 / tile_size (p * (1 / tile_size) is the same for a power of two).
@@ -194,20 +206,91 @@ inline void tile_range(PixelRange p, double hi, M ok, bool pow2, double tile, I&
 constexpr int kRectLanes = 1;  // no AVX: tile_rect one Gaussian at a time
 #endif
 
+// Sigma thresholds of opacities o[0, n) for tile_rects: L[k] within a relative eps[k] of
+// sigma_threshold(o[k]) (exactly -1, eps 0, where o < 1/255). With AVX the log is a polynomial on
+// lanes instead of a libm call per opacity (that call cost as much as the rest of the binning of a
+// 2048-Gaussian view), and tile_rects falls back to sigma_threshold only for a Gaussian whose tile
+// rectangle the bracket leaves undecided. log x = e ln 2 + 2 atanh(s) with x = 2^e m, m in
+// [sqrt(1/2), sqrt(2)), s = (m - 1) / (m + 1), the series to s^13: truncation below
+// 2 s^15 / 15 / (1 - s^2) < 5e-13 for |s| < 0.1716, rounding below 3e-13 for |e| <= 1000; the
+// bracket assumes 1e-11 (x >= 2^1000: eps = inf, always the fallback). Without AVX: the exact L.
+template <typename T>
+void sigma_threshold_bounds(const T* o, int64_t n, double* L, double* eps) {
+#if defined(__AVX512F__) || defined(__AVX__)
+  using namespace rect_lanes;
+  constexpr int W = kRectLanes;
+  constexpr double kLogError = 1e-11;
+  typedef T VT __attribute__((vector_size(W * sizeof(T))));
+  const auto lanes = [](const T* in, double* Lout, double* eout) {
+    VT ot;
+    std::memcpy(&ot, in, sizeof(ot));
+    const V ov = __builtin_convertvector(ot, V);
+    const M culled = ~(ov >= kAlphaMin);  // !(o >= 1/255), as sigma_threshold
+    // x = o / (1/255) to within an ulp, which the bracket absorbs.
+    const V x = culled ? V{} + 1.0 : ov * 255.0;
+    M bits;
+    std::memcpy(&bits, &x, sizeof(bits));
+    const M mant = (bits & ((int64_t(1) << 52) - 1)) | (int64_t(1023) << 52);  // m in [1, 2)
+    V m;
+    std::memcpy(&m, &mant, sizeof(m));
+    const M high = m > 1.4142135623730951;  // -1 where true
+    m = high ? m * 0.5 : m;
+    const V e = __builtin_convertvector(((bits >> 52) & 0x7ff) - 1023 - high, V);
+    const V s = (m - 1.0) / (m + 1.0), z = s * s, z2 = z * z, z4 = z2 * z2;
+    // 2 atanh(s) = s (2 + 2/3 z + ... + 2/13 z^6), in pairs (Estrin) for a shorter dependency chain.
+    const V p01 = 2.0 + z * (2.0 / 3), p23 = 2.0 / 5 + z * (2.0 / 7), p45 = 2.0 / 9 + z * (2.0 / 11);
+    const V poly = s * ((p01 + z2 * p23) + z4 * (p45 + z2 * (2.0 / 13)));
+    const V lg = e * 0.6931471805599453 + poly;
+    const V Lv = culled ? V{} - 1.0 : lg * (1.0 + 1e-4) + 1e-4;
+    // |L - sigma_threshold| <= (1 + 1e-4) (kLogError + an ulp of libm's log) + 2 roundings of L,
+    // relative to L >= 1e-4.
+    const V err = (e <= 1000.0) ? (1.0 + 1e-4) * (kLogError + 1e-15 * lg) * 1e4 + 1e-15
+                                : V{} + std::numeric_limits<double>::infinity();
+    const V ev = culled ? V{} : err;
+    std::memcpy(Lout, &Lv, sizeof(Lv));
+    std::memcpy(eout, &ev, sizeof(ev));
+  };
+  int64_t k = 0;
+  for (; k + W <= n; k += W) lanes(o + k, L + k, eps + k);
+  if (k < n) {  // the tail, padded with 0 (culled)
+    T in[W] = {};
+    double lo[W], eo[W];
+    std::copy(o + k, o + n, in);
+    lanes(in, lo, eo);
+    std::copy(lo, lo + (n - k), L + k);
+    std::copy(eo, eo + (n - k), eps + k);
+  }
+#else
+  for (int64_t k = 0; k < n; ++k) {
+    L[k] = sigma_threshold(o[k]);
+    eps[k] = 0;
+  }
+#endif
+}
+
 // Tile rectangles of one image's Gaussians [0, n), as columns x0, x1, y0, y1 (each with room for
 // n rounded up to kRectLanes): Gaussian k's rectangle, or the empty one at tile 0 (all four 0)
-// when it touches no tile or radii[k] <= 0; so x1[k] > x0[k] exactly when it is listed.
+// when it touches no tile or radii[k] <= 0; so x1[k] > x0[k] exactly when it is listed. L, eps:
+// from sigma_threshold_bounds on the image's opacity row `opacities`; or eps = nullptr and L from
+// sigma_threshold.
 // With AVX / AVX-512: tile_rect's operations on kRectLanes Gaussians at once, with the roundings
 // spelled out. Where the target has FMA, GCC fuses a product into an add in conic_extent, and which
 // product of det = qa qc - qb qb it fuses depends on the surrounding code (the old scalar binning,
 // as GCC 12 -O3 -march=native compiled it, fused qa qc; the rasterizer's GaussianExtents<double>
 // fuses qb qb). The lanes name the form that the binning had, so its output keeps the same bits:
-// det = fma(qa, qc, -qb qb), r = fma(sqrt(...), 1 + 1e-6, 1e-3). For float inputs both products are
-// exact in double, so every form of det agrees. ctest checks the lanes against these formulas on
-// means a few ulps from pixel-centre boundaries.
+// det = fma(qa, qc, -qb qb), r = fma(sqrt(2 L (qc / det)), 1 + 1e-6, 1e-3). For float inputs both
+// products are exact in double, so every form of det agrees. ctest checks the lanes against these
+// formulas on means a few ulps from pixel-centre boundaries.
+// With eps: the extents come from the approximate L, widened to r (1 -+ eta) with eta =
+// eps (1/2 + eps) + 4e-15, which holds the r of the exact L (the relative error about halves
+// through the square root; the rest covers the roundings of 2 L q, sqrt and the fma). Every step
+// from r to the pixel range is monotone, so where both ends give the same pixel range, so does the
+// exact r; otherwise (a fraction of about 2 eta r of the Gaussians per range end, none in the GEAL
+// scenes) the lanes are recomputed with the exact L.
 template <typename T>
-void tile_rects(const T* means2d, const T* conics, const double* thr, const int32_t* radii, int64_t n, int64_t width,
-                int64_t height, int64_t tile_size, int32_t* x0, int32_t* x1, int32_t* y0, int32_t* y1) {
+void tile_rects(const T* means2d, const T* conics, const T* opacities, const double* L, const double* eps,
+                const int32_t* radii, int64_t n, int64_t width, int64_t height, int64_t tile_size, int32_t* x0,
+                int32_t* x1, int32_t* y0, int32_t* y1) {
 #if defined(__AVX512F__) || defined(__AVX__)
   using namespace rect_lanes;
   constexpr int W = kRectLanes;
@@ -216,8 +299,29 @@ void tile_rects(const T* means2d, const T* conics, const double* thr, const int3
   const bool pow2 = tile_shift_of(tile_size) >= 0;
   // One block of inputs as columns of doubles (a loop GCC vectorises), so that the vector loop
   // loads whole lanes; lanes past n are padding with radii 0.
-  alignas(64) double mx[kBlock], my[kBlock], qa[kBlock], qb[kBlock], qc[kBlock], L[kBlock];
+  alignas(64) double mx[kBlock], my[kBlock], qa[kBlock], qb[kBlock], qc[kBlock], Lb[kBlock], eb[kBlock];
   alignas(64) int64_t vis[kBlock];
+  // Pixel ranges and tiles of lanes k .. k + W of the block from thresholds l, the extents widened
+  // by eta (0: exactly tile_rect); false where the bracket leaves a listed lane's range undecided.
+  const auto lanes_rect = [&](int64_t k, V l, V eta, I& tx0, I& tx1, I& ty0, I& ty1) {
+    const V a = load(qa + k), b = load(qb + k), c = load(qc + k);
+    const V det = fmsub(a, c, b * b);
+    const V rx = fmadd(rect_lanes::sqrt(2.0 * l * (c / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
+    const V ry = fmadd(rect_lanes::sqrt(2.0 * l * (a / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
+    const V rxl = rx * (1.0 - eta), rxh = rx * (1.0 + eta), ryl = ry * (1.0 - eta), ryh = ry * (1.0 + eta);
+    constexpr double kMax = std::numeric_limits<double>::max();  // |r| <= max: std::isfinite
+    const M base = load(vis + k) & (l >= 0.0) & (det > 0.0) & (a > 0.0);
+    const M finite = (rxh <= kMax) & (rxl >= -kMax) & (ryh <= kMax) & (ryl >= -kMax);
+    const V m_x = load(mx + k), m_y = load(my + k);
+    const PixelRange px = rect_lanes::pixel_range(m_x, rxh, rxl), py = rect_lanes::pixel_range(m_y, ryh, ryl);
+    M ok = base & finite;
+    rect_lanes::restrict_to(px, hx, ok);
+    rect_lanes::restrict_to(py, hy, ok);
+    tile_range(px, hx, ok, pow2, tile, tx0, tx1);
+    tile_range(py, hy, ok, pow2, tile, ty0, ty1);
+    const M decided = ~base | (finite & px.decided & py.decided);
+    return !any_false(decided);
+  };
   for (int64_t k0 = 0; k0 < n; k0 += kBlock) {
     const int64_t b = std::min(kBlock, n - k0), bw = (b + W - 1) / W * W;
     const T* m = means2d + k0 * 2;
@@ -225,24 +329,21 @@ void tile_rects(const T* means2d, const T* conics, const double* thr, const int3
     for (int64_t k = 0; k < b; ++k) {
       mx[k] = m[k * 2 + 0]; my[k] = m[k * 2 + 1];
       qa[k] = q[k * 3 + 0]; qb[k] = q[k * 3 + 1]; qc[k] = q[k * 3 + 2];
-      L[k] = thr[k0 + k];
+      Lb[k] = L[k0 + k];
+      eb[k] = eps ? eps[k0 + k] : 0.0;
       vis[k] = radii[k0 + k] > 0 ? -1 : 0;
     }
-    for (int64_t k = b; k < bw; ++k) mx[k] = my[k] = qa[k] = qb[k] = qc[k] = L[k] = vis[k] = 0;
+    for (int64_t k = b; k < bw; ++k) mx[k] = my[k] = qa[k] = qb[k] = qc[k] = Lb[k] = eb[k] = vis[k] = 0;
     for (int64_t k = 0; k < bw; k += W) {
-      // conic_extent
-      const V a = load(qa + k), b = load(qb + k), c = load(qc + k), l = load(L + k);
-      const V det = fmsub(a, c, b * b);
-      const V rx = fmadd(rect_lanes::sqrt(2.0 * l * (c / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
-      const V ry = fmadd(rect_lanes::sqrt(2.0 * l * (a / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
-      constexpr double kMax = std::numeric_limits<double>::max();  // |r| <= max: std::isfinite
-      M ok = load(vis + k) & (l >= 0.0) & (det > 0.0) & (a > 0.0) & (rx <= kMax) & (rx >= -kMax) & (ry <= kMax) &
-             (ry >= -kMax);
-      const PixelRange px = rect_lanes::pixel_range(load(mx + k), rx, hx, ok);
-      const PixelRange py = rect_lanes::pixel_range(load(my + k), ry, hy, ok);
       I tx0, tx1, ty0, ty1;
-      tile_range(px, hx, ok, pow2, tile, tx0, tx1);
-      tile_range(py, hy, ok, pow2, tile, ty0, ty1);
+      const V e = load(eb + k);
+      if (!eps) {
+        lanes_rect(k, load(Lb + k), V{}, tx0, tx1, ty0, ty1);
+      } else if (!lanes_rect(k, load(Lb + k), e * (0.5 + e) + 4e-15, tx0, tx1, ty0, ty1)) {
+        alignas(64) double exact[W];
+        for (int j = 0; j < W; ++j) exact[j] = k0 + k + j < n ? sigma_threshold(opacities[k0 + k + j]) : 0.0;
+        lanes_rect(k, load(exact), V{}, tx0, tx1, ty0, ty1);
+      }
       store(x0 + k0 + k, tx0);
       store(x1 + k0 + k, tx1);
       store(y0 + k0 + k, ty0);
@@ -250,12 +351,14 @@ void tile_rects(const T* means2d, const T* conics, const double* thr, const int3
     }
   }
 #else
-  // No FMA without AVX, so no contraction either: tile_rect's bits.
+  // No FMA without AVX, so no contraction either: tile_rect's bits. L is exact here.
+  (void)opacities;
+  (void)eps;
   const int shift = tile_shift_of(tile_size);
   for (int64_t k = 0; k < n; ++k) {
     TileRect r;
     if (radii[k] > 0 && tile_rect(means2d[k * 2 + 0], means2d[k * 2 + 1], conics[k * 3 + 0], conics[k * 3 + 1],
-                                  conics[k * 3 + 2], thr[k], width, height, tile_size, shift, r)) {
+                                  conics[k * 3 + 2], L[k], width, height, tile_size, shift, r)) {
       x0[k] = r.x0; x1[k] = r.x1; y0[k] = r.y0; y1[k] = r.y1;
     } else {
       x0[k] = x1[k] = y0[k] = y1[k] = 0;
@@ -391,10 +494,17 @@ void intersect_count(const IntersectArgs<T>& a, int64_t* counts, IntersectScratc
   s.ids.reset(new int32_t[a.I * a.N]);
   s.rects.reset(new TileRect[a.I * a.N]);
   s.visible.assign(a.I, 0);
-  // Sigma thresholds [J, N]: one log per opacity, shared by the I / J images that read its row.
-  std::unique_ptr<double[]> thr(new double[a.J * a.N]);
+  // Sigma thresholds [J, N], shared by the I / J images that read a row: bracketed (no libm log,
+  // but more work per image in tile_rects) for one or two images a row, else exact.
+  const bool bracket = a.I / a.J <= 2;
+  std::unique_ptr<double[]> thr(new double[(bracket ? 2 : 1) * a.J * a.N]);
+  double* thr_eps = bracket ? thr.get() + a.J * a.N : nullptr;
   pf(a.J * a.N, 16384, [&](int64_t begin, int64_t end) {
-    for (int64_t k = begin; k < end; ++k) thr[k] = sigma_threshold(a.opacities[k]);
+    if (bracket) {
+      sigma_threshold_bounds(a.opacities + begin, end - begin, thr.get() + begin, thr_eps + begin);
+    } else {
+      for (int64_t k = begin; k < end; ++k) thr[k] = sigma_threshold(a.opacities[k]);
+    }
   });
   using Sorter = DepthSorter<T>;
   using Item = typename Sorter::Item;
@@ -410,8 +520,10 @@ void intersect_count(const IntersectArgs<T>& a, int64_t* counts, IntersectScratc
     // its tiles, whose 1 or 2 x 1 or 2 shapes mispredict.
     std::unique_ptr<int64_t[]> diff(new int64_t[grid]);
     for (int64_t i = begin; i < end; ++i) {
-      tile_rects(a.means2d + i * a.N * 2, a.conics + i * a.N * 3, thr.get() + (i / (a.I / a.J)) * a.N,
-                 a.radii + i * a.N, a.N, a.width, a.height, a.tile_size, rx0, rx1, ry0, ry1);
+      const int64_t row = (i / (a.I / a.J)) * a.N;
+      tile_rects(a.means2d + i * a.N * 2, a.conics + i * a.N * 3, a.opacities + row, thr.get() + row,
+                 thr_eps ? thr_eps + row : nullptr, a.radii + i * a.N, a.N, a.width, a.height, a.tile_size, rx0, rx1,
+                 ry0, ry1);
       const T* dep = a.depths + i * a.N;
       std::fill(diff.get(), diff.get() + grid, int64_t(0));
       int64_t nv = 0;

@@ -4,7 +4,8 @@
 // - a single Gaussian's render against the closed form;
 // - the tiled render against a dense evaluation of SPEC §2's rules (every pixel x every Gaussian);
 // - intersection order (tile, depth, index) and completeness; the depth sort against a stable sort;
-//   vectorised tile rectangles against the scalar ones at pixel-centre boundaries;
+//   vectorised tile rectangles against the scalar ones at pixel-centre boundaries, and the
+//   bracketed sigma thresholds they start from;
 // - top-K against a sort of the dense weights;
 // - projection against hand-computed values;
 // - analytic backward (rasterize + projection) against central finite differences in double;
@@ -276,7 +277,33 @@ void test_blend_order_sort() {
       std::stable_sort(want.begin(), want.end(), [&](int64_t l, int64_t r) { return dep[l] < dep[r]; });
       for (int64_t k = 0; k < n; ++k) bad += S::index(sorted[k]) != want[k];
     }
-  EXPECT(bad == 0, "sort_blend_order<%s>: %d entries differ from a stable sort by depth", sizeof(T) == 4 ? "float" : "double", bad);
+  EXPECT(bad == 0, "sort_blend_order<%s>: %d entries differ from a stable sort by depth",
+         sizeof(T) == 4 ? "float" : "double", bad);
+}
+
+// sigma_threshold_bounds brackets sigma_threshold: |L - exact| <= eps L (with room to spare), and
+// exactly -1 below 1/255; random opacities over the float and double ranges.
+template <typename T>
+void test_sigma_threshold_bounds() {
+  std::mt19937_64 rng(5);
+  const int64_t n = 200001;
+  std::vector<T> o(n);
+  for (int64_t k = 0; k < n; ++k) {
+    const double f = std::uniform_real_distribution<double>(1, 2)(rng);
+    const int emax = sizeof(T) == 4 ? 127 : 1023;
+    o[k] = k % 3 == 0 ? T(std::uniform_real_distribution<double>(0, 1.2)(rng))
+                      : T(std::ldexp(f, int(rng() % (emax + 12)) - 12));
+  }
+  std::vector<double> L(n), eps(n);
+  sigma_threshold_bounds(o.data(), n, L.data(), eps.data());
+  int bad = 0;
+  for (int64_t k = 0; k < n; ++k) {
+    const double ex = sigma_threshold(o[k]);
+    if (ex < 0) bad += L[k] != -1.0 || eps[k] != 0.0;
+    else bad += !(L[k] == ex || std::abs(L[k] - ex) <= 0.5 * eps[k] * L[k]);
+  }
+  EXPECT(bad == 0, "sigma_threshold_bounds<%s>: %d of %lld outside their bounds",
+         sizeof(T) == 4 ? "float" : "double", bad, (long long)n);
 }
 
 // tile_rect with conic_extent's roundings spelled out as tile_rects documents them (fused where the
@@ -300,15 +327,17 @@ bool reference_tile_rect(double mx, double my, double qa, double qb, double qc, 
   return true;
 }
 
-// tile_rects (vectorised with AVX / AVX-512) against reference_tile_rect, on means a few ulps from
-// where m -+ r - 0.5 crosses a pixel centre, so that a one-ulp difference in the extent shows; tile
-// size 1 (pixel ranges), 16 and 12 (not a power of two).
+// tile_rects (vectorised with AVX / AVX-512) against reference_tile_rect with the exact thresholds,
+// on means a few ulps from where m -+ r - 0.5 crosses a pixel centre, so that a one-ulp difference
+// in the extent shows; tile size 1 (pixel ranges), 16 and 12 (not a power of two). With the
+// bounds of sigma_threshold_bounds, with them widened by 1e-3 so that most of the Gaussians take
+// the exact fallback, and with the exact thresholds (no bracket).
 template <typename T>
 void test_tile_rects_boundaries(int64_t tile) {
   std::mt19937 rng(11 + unsigned(tile));
   std::uniform_real_distribution<double> U(0, 1);
   const int64_t n = 100003, W = 37, H = 29;
-  std::vector<T> m2d, con;
+  std::vector<T> m2d, con, op;
   std::vector<double> thr;
   std::vector<int32_t> radii;
   for (int64_t k = 0; k < n; ++k) {
@@ -318,6 +347,7 @@ void test_tile_rects_boundaries(int64_t tile) {
     con.push_back(T(c11 / det)); con.push_back(T(-c01 / det)); con.push_back(T(c00 / det));
     if (k % 97 == 5) con[k * 3] = T(-1);  // not positive definite
     const T o = T(k % 13 == 0 ? 0.0035 + 0.001 * U(rng) : U(rng));  // some below 1/255
+    op.push_back(o);
     thr.push_back(sigma_threshold(o));
     double rx = 0, ry = 0;
     conic_extent(con[k * 3], con[k * 3 + 1], con[k * 3 + 2], thr[k], rx, ry);
@@ -330,20 +360,28 @@ void test_tile_rects_boundaries(int64_t tile) {
     }
     radii.push_back(k % 17 == 0 ? 0 : 1);
   }
+  std::vector<double> L(n), eps(n), wide(n);
+  sigma_threshold_bounds(op.data(), n, L.data(), eps.data());
+  for (int64_t k = 0; k < n; ++k) wide[k] = eps[k] + 1e-3;
   const int64_t cols = n + 16;
   std::vector<int32_t> x0(cols), x1(cols), y0(cols), y1(cols);
-  tile_rects(m2d.data(), con.data(), thr.data(), radii.data(), n, W, H, tile, x0.data(), x1.data(), y0.data(), y1.data());
   int bad = 0, listed = 0;
-  for (int64_t k = 0; k < n; ++k) {
-    TileRect r{0, 0, 0, 0};
-    const bool ok = radii[k] > 0 && reference_tile_rect(m2d[k * 2], m2d[k * 2 + 1], con[k * 3], con[k * 3 + 1],
-                                                        con[k * 3 + 2], thr[k], W, H, tile, r);
-    if (!ok) r = {0, 0, 0, 0};
-    listed += ok;
-    bad += (x1[k] > x0[k]) != ok || r.x0 != x0[k] || r.x1 != x1[k] || r.y0 != y0[k] || r.y1 != y1[k];
+  for (const double* e : {static_cast<const double*>(eps.data()), static_cast<const double*>(wide.data()),
+                          static_cast<const double*>(nullptr)}) {
+    tile_rects(m2d.data(), con.data(), op.data(), e ? L.data() : thr.data(), e, radii.data(), n, W, H, tile,
+               x0.data(), x1.data(), y0.data(), y1.data());
+    listed = 0;
+    for (int64_t k = 0; k < n; ++k) {
+      TileRect r{0, 0, 0, 0};
+      const bool ok = radii[k] > 0 && reference_tile_rect(m2d[k * 2], m2d[k * 2 + 1], con[k * 3], con[k * 3 + 1],
+                                                          con[k * 3 + 2], thr[k], W, H, tile, r);
+      if (!ok) r = {0, 0, 0, 0};
+      listed += ok;
+      bad += (x1[k] > x0[k]) != ok || r.x0 != x0[k] || r.x1 != x1[k] || r.y0 != y0[k] || r.y1 != y1[k];
+    }
   }
   EXPECT(listed > n / 2 && listed < n, "tile_rects test lists %d of %lld", listed, (long long)n);
-  EXPECT(bad == 0, "tile_rects<%s> tile %lld: %d of %lld rectangles differ from the reference",
+  EXPECT(bad == 0, "tile_rects<%s> tile %lld: %d of 3 x %lld rectangles differ from the reference",
          sizeof(T) == 4 ? "float" : "double", (long long)tile, bad, (long long)n);
 }
 
@@ -551,6 +589,8 @@ int main() {
   test_intersection_order();
   test_blend_order_sort<float>();
   test_blend_order_sort<double>();
+  test_sigma_threshold_bounds<float>();
+  test_sigma_threshold_bounds<double>();
   for (int64_t tile : {1, 16, 12}) {
     test_tile_rects_boundaries<float>(tile);
     test_tile_rects_boundaries<double>(tile);
