@@ -9,7 +9,7 @@
 // - top-K against a sort of the dense weights;
 // - projection against hand-computed values;
 // - analytic backward (rasterize + projection) against central finite differences in double;
-// - identical results for 1, 2 and 3 threads.
+// - identical results for 1, 2 and 3 threads (render, backward, binning of several images).
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -19,6 +19,7 @@
 #include <numeric>
 #include <random>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "cpu/constants.h"
@@ -385,6 +386,45 @@ void test_tile_rects_boundaries(int64_t tile) {
          sizeof(T) == 4 ? "float" : "double", (long long)tile, bad, (long long)n);
 }
 
+// Binning of several images (opacity rows shared by one and by several images: bracketed and exact
+// thresholds) is the same for 1, 2 and 3 threads, float and double.
+template <typename T>
+void test_intersection_threads() {
+  std::mt19937 rng(17);
+  std::uniform_real_distribution<double> U(0, 1);
+  const int64_t I = 6, N = 400, W = 61, H = 43;
+  std::vector<T> m2d, con, op, dep;
+  std::vector<int32_t> radii;
+  for (int64_t k = 0; k < I * N; ++k) {
+    m2d.push_back(T(U(rng) * (W + 10) - 5)); m2d.push_back(T(U(rng) * (H + 10) - 5));
+    const double sx = 0.5 + 5 * U(rng), sy = 0.5 + 5 * U(rng), rho = 1.6 * U(rng) - 0.8;
+    const double c00 = sx * sx, c11 = sy * sy, c01 = rho * sx * sy, det = c00 * c11 - c01 * c01;
+    con.push_back(T(c11 / det)); con.push_back(T(-c01 / det)); con.push_back(T(c00 / det));
+    dep.push_back(T(k % 7 == 0 ? 3.0 : 1 + 4 * U(rng)));
+    radii.push_back(k % 9 == 4 ? 0 : 1);
+    op.push_back(T(U(rng)));
+  }
+  int bad = 0;
+  for (int64_t J : {I, int64_t(1)}) {
+    IntersectArgs<T> a;
+    a.I = I; a.N = N; a.J = J;
+    a.means2d = m2d.data(); a.conics = con.data(); a.opacities = op.data(); a.depths = dep.data();
+    a.radii = radii.data(); a.width = W; a.height = H; a.tile_size = 8;
+    const auto run = [&](auto pf) {
+      const int64_t tiles = a.tiles_x() * a.tiles_y();
+      std::vector<int64_t> counts(I * tiles), offsets(I * tiles);
+      IntersectScratch scratch;
+      intersect_count(a, counts.data(), scratch, pf);
+      std::vector<int32_t> ids(exclusive_scan(counts.data(), offsets.data(), counts.size()));
+      intersect_fill(a, offsets.data(), scratch, ids.data(), pf);
+      return std::make_pair(offsets, ids);
+    };
+    const auto r1 = run(SerialFor{}), r2 = run(ThreadsFor{2}), r3 = run(ThreadsFor{3});
+    bad += r1 != r2 || r1 != r3 || r1.second.empty();
+  }
+  EXPECT(bad == 0, "intersection<%s> differs between thread counts", sizeof(T) == 4 ? "float" : "double");
+}
+
 // 3D scene for projection + backward tests: S = 1, C cameras.
 struct Scene3D {
   int64_t C = 2, N = 0, D = 3, W = 24, H = 20;
@@ -589,6 +629,8 @@ int main() {
   test_intersection_order();
   test_blend_order_sort<float>();
   test_blend_order_sort<double>();
+  test_intersection_threads<float>();
+  test_intersection_threads<double>();
   test_sigma_threshold_bounds<float>();
   test_sigma_threshold_bounds<double>();
   for (int64_t tile : {1, 16, 12}) {
