@@ -6,8 +6,14 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
+#include <type_traits>
 
 #include "cpu/constants.h"
+
+#if defined(__SSE2__)
+#include <immintrin.h>
+#endif
 
 namespace geal_splat {
 namespace cpu {
@@ -26,239 +32,361 @@ struct ProjectionArgs {
   T eps2d = T(0.3), near_plane = T(0.01), far_plane = T(1e10);
 };
 
-// Unit-normalised quaternion (w, x, y, z) -> rotation matrix R (row-major 3x3).
-template <typename T>
-inline void quat_to_rotmat(const T* q_raw, T* R, T* q_unit, T* inv_norm) {
-  const T n = std::sqrt(q_raw[0] * q_raw[0] + q_raw[1] * q_raw[1] + q_raw[2] * q_raw[2] + q_raw[3] * q_raw[3]);
-  const T inv = n > T(0) ? T(1) / n : T(0);
-  const T w = q_raw[0] * inv, x = q_raw[1] * inv, y = q_raw[2] * inv, z = q_raw[3] * inv;
-  q_unit[0] = w; q_unit[1] = x; q_unit[2] = y; q_unit[3] = z;
-  *inv_norm = inv;
-  R[0] = 1 - 2 * (y * y + z * z); R[1] = 2 * (x * y - w * z);     R[2] = 2 * (x * z + w * y);
-  R[3] = 2 * (x * y + w * z);     R[4] = 1 - 2 * (x * x + z * z); R[5] = 2 * (y * z - w * x);
-  R[6] = 2 * (x * z - w * y);     R[7] = 2 * (y * z + w * x);     R[8] = 1 - 2 * (x * x + y * y);
-}
+// Forward and backward run on lanes of Gaussians: one vector register of T (GCC vector extension,
+// the widest that -march allows) per quantity, each work item W Gaussians of one scene. The
+// operations and their order are those of the per-Gaussian scalar code they replaced (without FMA
+// contraction the results are the same bits; with it, GCC may fuse differently in vector and
+// scalar code, a difference of float rounding). Culled lanes are computed too and dropped by
+// selects. Square root through intrinsics: GCC keeps std::sqrt scalar (a libm call sets errno for
+// negative arguments), and vector-extension types have no sqrt.
+#if defined(__AVX512F__)
+constexpr int kProjBytes = 64;
+#elif defined(__AVX__)
+constexpr int kProjBytes = 32;
+#else
+constexpr int kProjBytes = 16;
+#endif
 
-// World covariance of Gaussian (s, n): from quats/scales (M = R S, Sigma = M M^T) or copied.
 template <typename T>
-inline void world_covariance(const ProjectionArgs<T>& a, int64_t sn, T* Sigma, T* Rq, T* M, T* q_unit, T* inv_norm) {
-  if (a.quats != nullptr) {
-    quat_to_rotmat(a.quats + sn * 4, Rq, q_unit, inv_norm);
-    const T* s = a.scales + sn * 3;
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) M[i * 3 + j] = Rq[i * 3 + j] * s[j];
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j)
-        Sigma[i * 3 + j] = M[i * 3 + 0] * M[j * 3 + 0] + M[i * 3 + 1] * M[j * 3 + 1] + M[i * 3 + 2] * M[j * 3 + 2];
-  } else {
-    const T* cv = a.covars + sn * 9;
-    for (int i = 0; i < 9; ++i) Sigma[i] = cv[i];
+struct ProjLanes {
+  static constexpr int W = kProjBytes / int(sizeof(T));
+  typedef T V __attribute__((vector_size(kProjBytes)));
+  typedef typename std::conditional<sizeof(T) == 4, int32_t, int64_t>::type I;
+  typedef I M __attribute__((vector_size(kProjBytes)));  // comparison results: -1 true, 0 false
+
+  static V load(const T* p) {
+    V v;
+    std::memcpy(&v, p, sizeof(V));
+    return v;
   }
-}
+  static void store(T* p, V v) { std::memcpy(p, &v, sizeof(V)); }
+  static V sqrt(V x) {
+#if defined(__AVX512F__)
+    // The masked forms with every lane set: the unmasked ones pass an undefined vector that trips
+    // GCC 12's -Wmaybe-uninitialized.
+    if constexpr (kProjBytes == 64 && sizeof(T) == 4) {
+      return from(_mm512_mask_sqrt_ps(to<__m512>(x), 0xffff, to<__m512>(x)));
+    }
+    if constexpr (kProjBytes == 64 && sizeof(T) == 8) return from(_mm512_mask_sqrt_pd(to<__m512d>(x), 0xff, to<__m512d>(x)));
+#elif defined(__AVX__)
+    if constexpr (kProjBytes == 32 && sizeof(T) == 4) return from(_mm256_sqrt_ps(to<__m256>(x)));
+    if constexpr (kProjBytes == 32 && sizeof(T) == 8) return from(_mm256_sqrt_pd(to<__m256d>(x)));
+#elif defined(__SSE2__)
+    if constexpr (kProjBytes == 16 && sizeof(T) == 4) return from(_mm_sqrt_ps(to<__m128>(x)));
+    if constexpr (kProjBytes == 16 && sizeof(T) == 8) return from(_mm_sqrt_pd(to<__m128d>(x)));
+#endif
+    for (int j = 0; j < W; ++j) x[j] = std::sqrt(x[j]);
+    return x;
+  }
+  // std::max(a, b) and std::min(a, b) lane by lane: (a < b) ? b : a and (b < a) ? b : a.
+  static V max(V a, V b) { return a < b ? b : a; }
+  static V min(V a, V b) { return b < a ? b : a; }
+  template <typename N>
+  static N to(V x) {
+    N n;
+    std::memcpy(&n, &x, sizeof(n));
+    return n;
+  }
+  template <typename N>
+  static V from(N n) {
+    V x;
+    std::memcpy(&x, &n, sizeof(x));
+    return x;
+  }
+};
 
-// Per (camera, Gaussian) intermediate quantities shared by forward and backward.
+// World covariances of the Gaussians [sn, sn + count) of one scene as lanes (count <= W; the
+// lanes past count repeat the first Gaussian): Sigma = M M^T with M = R diag(scales), R from the
+// unit-normalised quaternion (w, x, y, z) (row-major 3x3), or the given covariance. Sigma is
+// symmetric bit for bit (the same products summed in the same order), so its lower half is copied.
+// With quats, also R, M, the unit quaternion and 1 / |q|, for the backward.
 template <typename T>
-struct CameraTerms {
-  T Rw[9];   // world-to-camera rotation
-  T t[3];    // camera-space centre
-  T fx, fy, cx, cy;
-  T ux, uy;  // clamped tx/tz, ty/tz
-  bool ux_free, uy_free;  // clamp inactive (gradient passes)
-  T J[6];    // 2x3 Jacobian
-  T Sc[9];   // camera covariance R Sigma R^T
-  T cov2[3]; // Sigma2D (a, b, c) incl. eps2d
-  T det;
-  bool depth_ok, valid;
+struct WorldLanes {
+  using V = typename ProjLanes<T>::V;
+  V Sigma[9], R[9], M[9], q[4], inv, scale[3];
 };
 
 template <typename T>
-inline void camera_terms(const ProjectionArgs<T>& a, int64_t s, int64_t c, int64_t n, const T* Sigma, CameraTerms<T>& ct) {
-  const T* V = a.viewmats + (s * a.C + c) * 16;
+inline void world_covariance_lanes(const ProjectionArgs<T>& a, int64_t sn, int64_t count, WorldLanes<T>& w) {
+  using L = ProjLanes<T>;
+  using V = typename L::V;
+  constexpr int W = L::W;
+  alignas(64) T col[9][W];
+  if (a.quats != nullptr) {
+    for (int j = 0; j < W; ++j) {
+      const int64_t g = sn + (j < count ? j : 0);
+      for (int k = 0; k < 4; ++k) col[k][j] = a.quats[g * 4 + k];
+      for (int k = 0; k < 3; ++k) col[4 + k][j] = a.scales[g * 3 + k];
+    }
+    const V q0 = L::load(col[0]), q1 = L::load(col[1]), q2 = L::load(col[2]), q3 = L::load(col[3]);
+    const V n = L::sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3);
+    w.inv = n > T(0) ? T(1) / n : V{};
+    const V qw = q0 * w.inv, x = q1 * w.inv, y = q2 * w.inv, z = q3 * w.inv;
+    w.q[0] = qw; w.q[1] = x; w.q[2] = y; w.q[3] = z;
+    V* R = w.R;
+    R[0] = 1 - 2 * (y * y + z * z); R[1] = 2 * (x * y - qw * z);    R[2] = 2 * (x * z + qw * y);
+    R[3] = 2 * (x * y + qw * z);    R[4] = 1 - 2 * (x * x + z * z); R[5] = 2 * (y * z - qw * x);
+    R[6] = 2 * (x * z - qw * y);    R[7] = 2 * (y * z + qw * x);    R[8] = 1 - 2 * (x * x + y * y);
+    for (int k = 0; k < 3; ++k) w.scale[k] = L::load(col[4 + k]);
+    for (int i = 0; i < 3; ++i)
+      for (int k = 0; k < 3; ++k) w.M[i * 3 + k] = R[i * 3 + k] * w.scale[k];
+    const V* M = w.M;
+    for (int i = 0; i < 3; ++i)
+      for (int k = i; k < 3; ++k)
+        w.Sigma[i * 3 + k] = w.Sigma[k * 3 + i] =
+            M[i * 3 + 0] * M[k * 3 + 0] + M[i * 3 + 1] * M[k * 3 + 1] + M[i * 3 + 2] * M[k * 3 + 2];
+  } else {
+    for (int j = 0; j < W; ++j) {
+      const int64_t g = sn + (j < count ? j : 0);
+      for (int k = 0; k < 9; ++k) col[k][j] = a.covars[g * 9 + k];
+    }
+    for (int k = 0; k < 9; ++k) w.Sigma[k] = L::load(col[k]);
+  }
+}
+
+// Per (camera, Gaussian) quantities shared by forward and backward, for camera (s, c) on lanes of
+// Gaussians with centres mu and world covariances Sigma: camera-space centre t = Rw mu + tvec,
+// ux, uy = tx/tz, ty/tz clamped (ux_free: the clamp is inactive and passes gradients), the EWA
+// Jacobian J = [[J0, 0, J2], [0, J4, J5]] (the products with its zeros are left out: they add
+// exact zeros), camera covariance Sc = Rw Sigma Rw^T, Sigma2D = J Sc J^T + eps2d I as (ca, cb, cc)
+// with the off-diagonal symmetrised, its determinant; valid: near <= tz <= far and det > 0.
+template <typename T>
+struct CameraLanes {
+  using V = typename ProjLanes<T>::V;
+  using M = typename ProjLanes<T>::M;
+  T Rw[9], fx, fy, cx, cy;
+  V t[3], ux, uy, J0, J2, J4, J5, Sc[9], ca, cb, cc, det;
+  M ux_free, uy_free, valid;
+};
+
+template <typename T>
+inline void camera_lanes(const ProjectionArgs<T>& a, int64_t s, int64_t c, const typename ProjLanes<T>::V mu[3],
+                         const typename ProjLanes<T>::V Sigma[9], CameraLanes<T>& ct) {
+  using L = ProjLanes<T>;
+  using V = typename L::V;
+  const T* Vm = a.viewmats + (s * a.C + c) * 16;
   const T* K = a.Ks + (s * a.C + c) * 9;
-  const T* mu = a.means + (s * a.N + n) * 3;
   for (int i = 0; i < 3; ++i) {
-    for (int j = 0; j < 3; ++j) ct.Rw[i * 3 + j] = V[i * 4 + j];
-    ct.t[i] = V[i * 4 + 0] * mu[0] + V[i * 4 + 1] * mu[1] + V[i * 4 + 2] * mu[2] + V[i * 4 + 3];
+    for (int j = 0; j < 3; ++j) ct.Rw[i * 3 + j] = Vm[i * 4 + j];
+    ct.t[i] = Vm[i * 4 + 0] * mu[0] + Vm[i * 4 + 1] * mu[1] + Vm[i * 4 + 2] * mu[2] + Vm[i * 4 + 3];
   }
   ct.fx = K[0]; ct.fy = K[4]; ct.cx = K[2]; ct.cy = K[5];
-  const T tz = ct.t[2];
-  ct.depth_ok = tz >= a.near_plane && tz <= a.far_plane;
-  ct.valid = false;
-  if (!ct.depth_ok) return;
+  const V tz = ct.t[2];
   const T lim_x = T(kFovClamp) * (T(0.5) * T(a.width)) / ct.fx;
   const T lim_y = T(kFovClamp) * (T(0.5) * T(a.height)) / ct.fy;
-  const T rx = ct.t[0] / tz, ry = ct.t[1] / tz;
-  ct.ux = std::min(std::max(rx, -lim_x), lim_x);
-  ct.uy = std::min(std::max(ry, -lim_y), lim_y);
-  ct.ux_free = rx >= -lim_x && rx <= lim_x;
-  ct.uy_free = ry >= -lim_y && ry <= lim_y;
-  ct.J[0] = ct.fx / tz; ct.J[1] = 0; ct.J[2] = -ct.fx * ct.ux / tz;
-  ct.J[3] = 0; ct.J[4] = ct.fy / tz; ct.J[5] = -ct.fy * ct.uy / tz;
-  // Sc = Rw Sigma Rw^T
-  T tmp[9];
+  const V rx = ct.t[0] / tz, ry = ct.t[1] / tz;
+  ct.ux = L::min(L::max(rx, V{} - lim_x), V{} + lim_x);
+  ct.uy = L::min(L::max(ry, V{} - lim_y), V{} + lim_y);
+  ct.ux_free = (rx >= -lim_x) & (rx <= lim_x);
+  ct.uy_free = (ry >= -lim_y) & (ry <= lim_y);
+  ct.J0 = ct.fx / tz; ct.J2 = -ct.fx * ct.ux / tz;
+  ct.J4 = ct.fy / tz; ct.J5 = -ct.fy * ct.uy / tz;
+  const T* Rw = ct.Rw;
+  V tmp[9];
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j)
-      tmp[i * 3 + j] = ct.Rw[i * 3 + 0] * Sigma[0 * 3 + j] + ct.Rw[i * 3 + 1] * Sigma[1 * 3 + j] + ct.Rw[i * 3 + 2] * Sigma[2 * 3 + j];
+      tmp[i * 3 + j] = Rw[i * 3 + 0] * Sigma[0 * 3 + j] + Rw[i * 3 + 1] * Sigma[1 * 3 + j] + Rw[i * 3 + 2] * Sigma[2 * 3 + j];
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j)
-      ct.Sc[i * 3 + j] = tmp[i * 3 + 0] * ct.Rw[j * 3 + 0] + tmp[i * 3 + 1] * ct.Rw[j * 3 + 1] + tmp[i * 3 + 2] * ct.Rw[j * 3 + 2];
-  // cov2 = J Sc J^T (full 2x2), symmetrised off-diagonal.
-  T JS[6];
-  for (int i = 0; i < 2; ++i)
-    for (int j = 0; j < 3; ++j)
-      JS[i * 3 + j] = ct.J[i * 3 + 0] * ct.Sc[0 * 3 + j] + ct.J[i * 3 + 1] * ct.Sc[1 * 3 + j] + ct.J[i * 3 + 2] * ct.Sc[2 * 3 + j];
-  const T c00 = JS[0] * ct.J[0] + JS[1] * ct.J[1] + JS[2] * ct.J[2];
-  const T c01 = JS[0] * ct.J[3] + JS[1] * ct.J[4] + JS[2] * ct.J[5];
-  const T c10 = JS[3] * ct.J[0] + JS[4] * ct.J[1] + JS[5] * ct.J[2];
-  const T c11 = JS[3] * ct.J[3] + JS[4] * ct.J[4] + JS[5] * ct.J[5];
-  ct.cov2[0] = c00 + a.eps2d;
-  ct.cov2[1] = T(0.5) * (c01 + c10);
-  ct.cov2[2] = c11 + a.eps2d;
-  ct.det = ct.cov2[0] * ct.cov2[2] - ct.cov2[1] * ct.cov2[1];
-  ct.valid = ct.det > T(0);
+      ct.Sc[i * 3 + j] = tmp[i * 3 + 0] * Rw[j * 3 + 0] + tmp[i * 3 + 1] * Rw[j * 3 + 1] + tmp[i * 3 + 2] * Rw[j * 3 + 2];
+  V JS[6];
+  for (int j = 0; j < 3; ++j) {
+    JS[j] = ct.J0 * ct.Sc[0 * 3 + j] + ct.J2 * ct.Sc[2 * 3 + j];
+    JS[3 + j] = ct.J4 * ct.Sc[1 * 3 + j] + ct.J5 * ct.Sc[2 * 3 + j];
+  }
+  const V c00 = JS[0] * ct.J0 + JS[2] * ct.J2, c01 = JS[1] * ct.J4 + JS[2] * ct.J5;
+  const V c10 = JS[3] * ct.J0 + JS[5] * ct.J2, c11 = JS[4] * ct.J4 + JS[5] * ct.J5;
+  ct.ca = c00 + a.eps2d;
+  ct.cb = T(0.5) * (c01 + c10);
+  ct.cc = c11 + a.eps2d;
+  ct.det = ct.ca * ct.cc - ct.cb * ct.cb;
+  ct.valid = (tz >= a.near_plane) & (tz <= a.far_plane) & (ct.det > T(0));
+}
+
+// The centres of Gaussians [sn, sn + count) as lanes (the lanes past count repeat the first).
+template <typename T>
+inline void centre_lanes(const ProjectionArgs<T>& a, int64_t sn, int64_t count, typename ProjLanes<T>::V mu[3]) {
+  constexpr int W = ProjLanes<T>::W;
+  alignas(64) T col[3][W];
+  for (int j = 0; j < W; ++j)
+    for (int k = 0; k < 3; ++k) col[k][j] = a.means[(sn + (j < count ? j : 0)) * 3 + k];
+  for (int k = 0; k < 3; ++k) mu[k] = ProjLanes<T>::load(col[k]);
 }
 
 // Forward. Outputs: means2d [S,C,N,2], conics [S,C,N,3] (a, b, c of Sigma2D^-1 = [[a,b],[b,c]]),
 // depths [S,C,N] (camera tz, also for culled ones), radii [S,C,N] (ceil(3 sqrt(lambda_max)),
 // 0 when culled by near/far or det <= 0). Culled Gaussians get zero means2d and conics.
+// Work items: W Gaussians of one scene through all its cameras (the world covariance once).
 template <typename T, typename ParallelFor>
 void projection_forward(const ProjectionArgs<T>& a, T* means2d, T* conics, T* depths, int32_t* radii, ParallelFor&& pf) {
-  const int64_t total = a.S * a.C * a.N;
-  pf(total, 256, [&](int64_t begin, int64_t end) {
-    for (int64_t idx = begin; idx < end; ++idx) {
-      const int64_t n = idx % a.N;
-      const int64_t c = (idx / a.N) % a.C;
-      const int64_t s = idx / (a.N * a.C);
-      T Sigma[9], Rq[9], M[9], qu[4], inv;
-      world_covariance(a, s * a.N + n, Sigma, Rq, M, qu, &inv);
-      CameraTerms<T> ct;
-      camera_terms(a, s, c, n, Sigma, ct);
-      depths[idx] = ct.t[2];
-      if (!ct.valid) {
-        means2d[idx * 2 + 0] = 0; means2d[idx * 2 + 1] = 0;
-        conics[idx * 3 + 0] = 0; conics[idx * 3 + 1] = 0; conics[idx * 3 + 2] = 0;
-        radii[idx] = 0;
-        continue;
+  using L = ProjLanes<T>;
+  using V = typename L::V;
+  constexpr int W = L::W;
+  const int64_t blocks = (a.N + W - 1) / W;
+  pf(a.S * blocks, std::max<int64_t>(1, 256 / W), [&](int64_t begin, int64_t end) {
+    for (int64_t item = begin; item < end; ++item) {
+      const int64_t s = item / blocks, n0 = (item % blocks) * W, count = std::min<int64_t>(W, a.N - n0);
+      WorldLanes<T> w;
+      world_covariance_lanes(a, s * a.N + n0, count, w);
+      V mu[3];
+      centre_lanes(a, s * a.N + n0, count, mu);
+      for (int64_t c = 0; c < a.C; ++c) {
+        CameraLanes<T> ct;
+        camera_lanes(a, s, c, mu, w.Sigma, ct);
+        const V tz = ct.t[2], zero = {};
+        const V m2x = ct.valid ? ct.fx * ct.t[0] / tz + ct.cx : zero;
+        const V m2y = ct.valid ? ct.fy * ct.t[1] / tz + ct.cy : zero;
+        const V qa = ct.valid ? ct.cc / ct.det : zero, qb = ct.valid ? -ct.cb / ct.det : zero;
+        const V qc = ct.valid ? ct.ca / ct.det : zero;
+        const V half_trace = T(0.5) * (ct.ca + ct.cc);
+        const V lam = half_trace + L::sqrt(L::max(half_trace * half_trace - ct.det, zero));
+        // Scatter to [S, C, N, ...]; the radius in double, one Gaussian at a time.
+        const int64_t idx0 = (s * a.C + c) * a.N + n0;
+        for (int j = 0; j < count; ++j) {
+          const int64_t idx = idx0 + j;
+          depths[idx] = tz[j];
+          means2d[idx * 2 + 0] = m2x[j]; means2d[idx * 2 + 1] = m2y[j];
+          conics[idx * 3 + 0] = qa[j]; conics[idx * 3 + 1] = qb[j]; conics[idx * 3 + 2] = qc[j];
+          const double r = std::ceil(3.0 * std::sqrt(std::max(double(lam[j]), 0.0)));
+          radii[idx] = ct.valid[j] ? int32_t(std::min(r, 2147483647.0)) : 0;
+        }
       }
-      const T tz = ct.t[2];
-      means2d[idx * 2 + 0] = ct.fx * ct.t[0] / tz + ct.cx;
-      means2d[idx * 2 + 1] = ct.fy * ct.t[1] / tz + ct.cy;
-      conics[idx * 3 + 0] = ct.cov2[2] / ct.det;
-      conics[idx * 3 + 1] = -ct.cov2[1] / ct.det;
-      conics[idx * 3 + 2] = ct.cov2[0] / ct.det;
-      const T half_trace = T(0.5) * (ct.cov2[0] + ct.cov2[2]);
-      const T lam = half_trace + std::sqrt(std::max(half_trace * half_trace - ct.det, T(0)));
-      const double r = std::ceil(3.0 * std::sqrt(std::max(double(lam), 0.0)));
-      radii[idx] = int32_t(std::min(r, 2147483647.0));
     }
   });
 }
 
 // Backward: cotangents of means2d, conics, depths -> gradients of means [S,N,3] and of quats
 // [S,N,4] + scales [S,N,3] or covars [S,N,3,3] (whichever the forward used; the other pointers may
-// be nullptr). Parallel over (scene, Gaussian): one work item loops over its cameras in order, so
-// every output element is written by one thread in a fixed order (race-free, deterministic).
+// be nullptr). Work items: W Gaussians of one scene, looping over its cameras in order, so every
+// output element is written by one thread in a fixed order (race-free, deterministic). Culled
+// (camera, Gaussian) pairs pass only the depth cotangent; their other terms are computed on the
+// lanes and dropped by selects.
 template <typename T, typename ParallelFor>
 void projection_backward(const ProjectionArgs<T>& a, const T* v_means2d, const T* v_conics, const T* v_depths,
                          T* v_means, T* v_quats, T* v_scales, T* v_covars, ParallelFor&& pf) {
-  const int64_t total = a.S * a.N;
-  pf(total, 64, [&](int64_t begin, int64_t end) {
-    for (int64_t sn = begin; sn < end; ++sn) {
-      const int64_t s = sn / a.N, n = sn % a.N;
-      T Sigma[9], Rq[9], M[9], qu[4], inv;
-      world_covariance(a, sn, Sigma, Rq, M, qu, &inv);
-      T vmu[3] = {0, 0, 0};
-      T vSigma[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+  using L = ProjLanes<T>;
+  using V = typename L::V;
+  constexpr int W = L::W;
+  const int64_t blocks = (a.N + W - 1) / W;
+  pf(a.S * blocks, std::max<int64_t>(1, 64 / W), [&](int64_t begin, int64_t end) {
+    for (int64_t item = begin; item < end; ++item) {
+      const int64_t s = item / blocks, n0 = (item % blocks) * W, count = std::min<int64_t>(W, a.N - n0);
+      const int64_t sn0 = s * a.N + n0;
+      WorldLanes<T> w;
+      world_covariance_lanes(a, sn0, count, w);
+      V mu[3];
+      centre_lanes(a, sn0, count, mu);
+      V vmu[3] = {}, vSigma[9] = {};
       for (int64_t c = 0; c < a.C; ++c) {
-        const int64_t idx = (s * a.C + c) * a.N + n;
-        CameraTerms<T> ct;
-        camera_terms(a, s, c, n, Sigma, ct);
-        T vt[3] = {0, 0, v_depths[idx]};
-        if (ct.valid) {
-          const T tx = ct.t[0], ty = ct.t[1], tz = ct.t[2];
-          const T tz2 = tz * tz;
-          const T vmx = v_means2d[idx * 2 + 0], vmy = v_means2d[idx * 2 + 1];
-          vt[0] += vmx * ct.fx / tz;
-          vt[1] += vmy * ct.fy / tz;
-          vt[2] += -vmx * ct.fx * tx / tz2 - vmy * ct.fy * ty / tz2;
-          // conic (Q00, Q01, Q11) = (c, -b, a) / det of cov2 = (a, b, c).
-          const T ca = ct.cov2[0], cb = ct.cov2[1], cc = ct.cov2[2];
-          const T va = v_conics[idx * 3 + 0], vb = v_conics[idx * 3 + 1], vc = v_conics[idx * 3 + 2];
-          const T id2 = T(1) / (ct.det * ct.det);
-          const T g_a = (-va * cc * cc + vb * cb * cc - vc * cb * cb) * id2;
-          const T g_b = (T(2) * va * cb * cc - vb * (ca * cc + cb * cb) + T(2) * vc * ca * cb) * id2;
-          const T g_c = (-va * cb * cb + vb * ca * cb - vc * ca * ca) * id2;
-          // Symmetric gradient of the full 2x2 cov2 (b = (c01 + c10) / 2).
-          const T G[4] = {g_a, T(0.5) * g_b, T(0.5) * g_b, g_c};
-          // cov2 = J Sc J^T: vJ = G J (Sc + Sc^T), vSc = J^T G J.
-          T GJ[6];
-          for (int i = 0; i < 2; ++i)
-            for (int j = 0; j < 3; ++j) GJ[i * 3 + j] = G[i * 2 + 0] * ct.J[0 * 3 + j] + G[i * 2 + 1] * ct.J[1 * 3 + j];
-          T vJ[6];
-          for (int i = 0; i < 2; ++i)
-            for (int j = 0; j < 3; ++j) {
-              T acc = 0;
-              for (int k = 0; k < 3; ++k) acc += GJ[i * 3 + k] * (ct.Sc[k * 3 + j] + ct.Sc[j * 3 + k]);
-              vJ[i * 3 + j] = acc;
-            }
-          T vSc[9];
-          for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j) vSc[i * 3 + j] = ct.J[0 * 3 + i] * GJ[0 * 3 + j] + ct.J[1 * 3 + i] * GJ[1 * 3 + j];
-          // vSigma += Rw^T vSc Rw
-          T tmp[9];
-          for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-              tmp[i * 3 + j] = ct.Rw[0 * 3 + i] * vSc[0 * 3 + j] + ct.Rw[1 * 3 + i] * vSc[1 * 3 + j] + ct.Rw[2 * 3 + i] * vSc[2 * 3 + j];
-          for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j)
-              vSigma[i * 3 + j] += tmp[i * 3 + 0] * ct.Rw[0 * 3 + j] + tmp[i * 3 + 1] * ct.Rw[1 * 3 + j] + tmp[i * 3 + 2] * ct.Rw[2 * 3 + j];
-          // J entries as functions of t: J00 = fx/tz, J02 = -fx ux / tz (ux = clamp(tx/tz)).
-          vt[2] += -vJ[0] * ct.fx / tz2 - vJ[4] * ct.fy / tz2;
-          vt[2] += vJ[2] * ct.fx * ct.ux / tz2;
-          vt[2] += vJ[5] * ct.fy * ct.uy / tz2;
-          if (ct.ux_free) {
-            vt[0] += -vJ[2] * ct.fx / tz2;
-            vt[2] += vJ[2] * ct.fx * tx / (tz2 * tz);
-          }
-          if (ct.uy_free) {
-            vt[1] += -vJ[5] * ct.fy / tz2;
-            vt[2] += vJ[5] * ct.fy * ty / (tz2 * tz);
-          }
+        CameraLanes<T> ct;
+        camera_lanes(a, s, c, mu, w.Sigma, ct);
+        // Cotangents as columns (zero past count).
+        alignas(64) T col[6][W] = {};
+        const int64_t idx0 = (s * a.C + c) * a.N + n0;
+        for (int j = 0; j < count; ++j) {
+          const int64_t idx = idx0 + j;
+          col[0][j] = v_means2d[idx * 2 + 0]; col[1][j] = v_means2d[idx * 2 + 1];
+          for (int k = 0; k < 3; ++k) col[2 + k][j] = v_conics[idx * 3 + k];
+          col[5][j] = v_depths[idx];
         }
-        for (int j = 0; j < 3; ++j) vmu[j] += ct.Rw[0 * 3 + j] * vt[0] + ct.Rw[1 * 3 + j] * vt[1] + ct.Rw[2 * 3 + j] * vt[2];
+        const V vmx = L::load(col[0]), vmy = L::load(col[1]), va = L::load(col[2]), vb = L::load(col[3]);
+        const V vc = L::load(col[4]), vdep = L::load(col[5]);
+        const V tx = ct.t[0], ty = ct.t[1], tz = ct.t[2];
+        const V tz2 = tz * tz;
+        const T fx = ct.fx, fy = ct.fy;
+        V vt0 = vmx * fx / tz, vt1 = vmy * fy / tz;
+        V vt2 = vdep + (-vmx * fx * tx / tz2 - vmy * fy * ty / tz2);
+        // conic (Q00, Q01, Q11) = (c, -b, a) / det of cov2 = (a, b, c).
+        const V ca = ct.ca, cb = ct.cb, cc = ct.cc;
+        const V id2 = T(1) / (ct.det * ct.det);
+        const V g_a = (-va * cc * cc + vb * cb * cc - vc * cb * cb) * id2;
+        const V g_b = (T(2) * va * cb * cc - vb * (ca * cc + cb * cb) + T(2) * vc * ca * cb) * id2;
+        const V g_c = (-va * cb * cb + vb * ca * cb - vc * ca * ca) * id2;
+        // Symmetric gradient of the full 2x2 cov2 (b = (c01 + c10) / 2).
+        const V G[4] = {g_a, T(0.5) * g_b, T(0.5) * g_b, g_c};
+        // cov2 = J Sc J^T: vJ = G J (Sc + Sc^T), vSc = J^T G J.
+        const V GJ[6] = {G[0] * ct.J0, G[1] * ct.J4, G[0] * ct.J2 + G[1] * ct.J5,
+                         G[2] * ct.J0, G[3] * ct.J4, G[2] * ct.J2 + G[3] * ct.J5};
+        V vJ[6];
+        for (int i = 0; i < 2; ++i)
+          for (int j = 0; j < 3; ++j) {
+            V acc = GJ[i * 3 + 0] * (ct.Sc[0 * 3 + j] + ct.Sc[j * 3 + 0]);
+            for (int k = 1; k < 3; ++k) acc += GJ[i * 3 + k] * (ct.Sc[k * 3 + j] + ct.Sc[j * 3 + k]);
+            vJ[i * 3 + j] = acc;
+          }
+        V vSc[9];
+        for (int j = 0; j < 3; ++j) {
+          vSc[0 * 3 + j] = ct.J0 * GJ[0 * 3 + j];
+          vSc[1 * 3 + j] = ct.J4 * GJ[1 * 3 + j];
+          vSc[2 * 3 + j] = ct.J2 * GJ[0 * 3 + j] + ct.J5 * GJ[1 * 3 + j];
+        }
+        // vSigma += Rw^T vSc Rw
+        const T* Rw = ct.Rw;
+        V tmp[9];
+        for (int i = 0; i < 3; ++i)
+          for (int j = 0; j < 3; ++j)
+            tmp[i * 3 + j] = Rw[0 * 3 + i] * vSc[0 * 3 + j] + Rw[1 * 3 + i] * vSc[1 * 3 + j] + Rw[2 * 3 + i] * vSc[2 * 3 + j];
+        const V zero = {};
+        for (int i = 0; i < 3; ++i)
+          for (int j = 0; j < 3; ++j)
+            vSigma[i * 3 + j] += ct.valid ? tmp[i * 3 + 0] * Rw[0 * 3 + j] + tmp[i * 3 + 1] * Rw[1 * 3 + j] +
+                                                tmp[i * 3 + 2] * Rw[2 * 3 + j]
+                                          : zero;
+        // J entries as functions of t: J00 = fx/tz, J02 = -fx ux / tz (ux = clamp(tx/tz)).
+        vt2 += -vJ[0] * fx / tz2 - vJ[4] * fy / tz2;
+        vt2 += vJ[2] * fx * ct.ux / tz2;
+        vt2 += vJ[5] * fy * ct.uy / tz2;
+        vt0 = ct.ux_free ? vt0 + -vJ[2] * fx / tz2 : vt0;
+        vt2 = ct.ux_free ? vt2 + vJ[2] * fx * tx / (tz2 * tz) : vt2;
+        vt1 = ct.uy_free ? vt1 + -vJ[5] * fy / tz2 : vt1;
+        vt2 = ct.uy_free ? vt2 + vJ[5] * fy * ty / (tz2 * tz) : vt2;
+        vt0 = ct.valid ? vt0 : zero;
+        vt1 = ct.valid ? vt1 : zero;
+        vt2 = ct.valid ? vt2 : vdep;
+        for (int j = 0; j < 3; ++j) vmu[j] += Rw[0 * 3 + j] * vt0 + Rw[1 * 3 + j] * vt1 + Rw[2 * 3 + j] * vt2;
       }
-      for (int j = 0; j < 3; ++j) v_means[sn * 3 + j] = vmu[j];
+      // Outputs as columns, scattered below.
+      alignas(64) T out[9][W];
+      for (int k = 0; k < 3; ++k) L::store(out[k], vmu[k]);
+      for (int j = 0; j < count; ++j)
+        for (int k = 0; k < 3; ++k) v_means[(sn0 + j) * 3 + k] = out[k][j];
       if (a.quats == nullptr) {
-        for (int i = 0; i < 9; ++i) v_covars[sn * 9 + i] = vSigma[i];
+        for (int k = 0; k < 9; ++k) L::store(out[k], vSigma[k]);
+        for (int j = 0; j < count; ++j)
+          for (int k = 0; k < 9; ++k) v_covars[(sn0 + j) * 9 + k] = out[k][j];
         continue;
       }
       // Sigma = M M^T -> vM = (vSigma + vSigma^T) M ; M = Rq diag(s).
-      T vM[9];
+      V vM[9];
       for (int i = 0; i < 3; ++i)
         for (int j = 0; j < 3; ++j) {
-          T acc = 0;
-          for (int k = 0; k < 3; ++k) acc += (vSigma[i * 3 + k] + vSigma[k * 3 + i]) * M[k * 3 + j];
+          V acc = (vSigma[i * 3 + 0] + vSigma[0 * 3 + i]) * w.M[0 * 3 + j];
+          for (int k = 1; k < 3; ++k) acc += (vSigma[i * 3 + k] + vSigma[k * 3 + i]) * w.M[k * 3 + j];
           vM[i * 3 + j] = acc;
         }
-      const T* sc = a.scales + sn * 3;
-      T vR[9];
+      V vR[9], vs[3];
       for (int j = 0; j < 3; ++j) {
-        T acc = 0;
+        V acc = vM[0 * 3 + j] * w.R[0 * 3 + j];
         for (int i = 0; i < 3; ++i) {
-          vR[i * 3 + j] = vM[i * 3 + j] * sc[j];
-          acc += vM[i * 3 + j] * Rq[i * 3 + j];
+          vR[i * 3 + j] = vM[i * 3 + j] * w.scale[j];
+          if (i > 0) acc += vM[i * 3 + j] * w.R[i * 3 + j];
         }
-        v_scales[sn * 3 + j] = acc;
+        vs[j] = acc;
       }
-      const T w = qu[0], x = qu[1], y = qu[2], z = qu[3];
-      T vq[4];
+      const V qw = w.q[0], x = w.q[1], y = w.q[2], z = w.q[3];
+      V vq[4];
       vq[0] = 2 * (-z * vR[1] + y * vR[2] + z * vR[3] - x * vR[5] - y * vR[6] + x * vR[7]);
-      vq[1] = 2 * (y * vR[1] + z * vR[2] + y * vR[3] - 2 * x * vR[4] - w * vR[5] + z * vR[6] + w * vR[7] - 2 * x * vR[8]);
-      vq[2] = 2 * (-2 * y * vR[0] + x * vR[1] + w * vR[2] + x * vR[3] + z * vR[5] - w * vR[6] + z * vR[7] - 2 * y * vR[8]);
-      vq[3] = 2 * (-2 * z * vR[0] - w * vR[1] + x * vR[2] + w * vR[3] - 2 * z * vR[4] + y * vR[5] + x * vR[6] + y * vR[7]);
+      vq[1] = 2 * (y * vR[1] + z * vR[2] + y * vR[3] - 2 * x * vR[4] - qw * vR[5] + z * vR[6] + qw * vR[7] - 2 * x * vR[8]);
+      vq[2] = 2 * (-2 * y * vR[0] + x * vR[1] + qw * vR[2] + x * vR[3] + z * vR[5] - qw * vR[6] + z * vR[7] - 2 * y * vR[8]);
+      vq[3] = 2 * (-2 * z * vR[0] - qw * vR[1] + x * vR[2] + qw * vR[3] - 2 * z * vR[4] + y * vR[5] + x * vR[6] + y * vR[7]);
       // Through q_unit = q / |q|: vq_raw = (vq - q_unit (q_unit . vq)) / |q|.
-      const T dot = w * vq[0] + x * vq[1] + y * vq[2] + z * vq[3];
-      for (int i = 0; i < 4; ++i) v_quats[sn * 4 + i] = (vq[i] - qu[i] * dot) * inv;
+      const V dot = qw * vq[0] + x * vq[1] + y * vq[2] + z * vq[3];
+      for (int k = 0; k < 3; ++k) L::store(out[k], vs[k]);
+      for (int k = 0; k < 4; ++k) L::store(out[3 + k], (vq[k] - w.q[k] * dot) * w.inv);
+      for (int j = 0; j < count; ++j) {
+        for (int k = 0; k < 3; ++k) v_scales[(sn0 + j) * 3 + k] = out[k][j];
+        for (int k = 0; k < 4; ++k) v_quats[(sn0 + j) * 4 + k] = out[3 + k][j];
+      }
     }
   });
 }
