@@ -103,7 +103,6 @@ inline bool tile_rect(double mx, double my, double qa, double qb, double qc, dou
   return true;
 }
 
-
 #if defined(__AVX512F__) || defined(__AVX__)
 // Gaussians per vector in tile_rects: the double lanes of one AVX-512 / AVX register. Square root,
 // rounding and fused multiply-add come from intrinsics: GCC keeps std::sqrt scalar (math errno: a
@@ -539,10 +538,10 @@ void intersect_count(const IntersectArgs<T>& a, int64_t* counts, IntersectScratc
       }
       int64_t* cnt = counts + i * tiles;
       for (int64_t y = 0; y < a.tiles_y(); ++y) {
-        int64_t row = 0;
+        int64_t run = 0;  // prefix sum along the row, then down the columns
         for (int64_t x = 0; x < tx; ++x) {
-          row += diff[y * gx + x];
-          cnt[y * tx + x] = row + (y > 0 ? cnt[(y - 1) * tx + x] : 0);
+          run += diff[y * gx + x];
+          cnt[y * tx + x] = run + (y > 0 ? cnt[(y - 1) * tx + x] : 0);
         }
       }
       const Item* sorted = sort_blend_order<T>(items.get(), items.get() + a.N, nv);
