@@ -3,19 +3,23 @@
 //
 // - a single Gaussian's render against the closed form;
 // - the tiled render against a dense evaluation of SPEC §2's rules (every pixel x every Gaussian);
-// - intersection order (tile, depth, index) and completeness;
+// - intersection order (tile, depth, index) and completeness; the depth sort against a stable sort;
+//   vectorised tile rectangles against the scalar ones at pixel-centre boundaries, and the
+//   bracketed sigma thresholds they start from;
 // - top-K against a sort of the dense weights;
 // - projection against hand-computed values;
 // - analytic backward (rasterize + projection) against central finite differences in double;
-// - identical results for 1, 2 and 3 threads.
+// - identical results for 1, 2 and 3 threads (render, backward, binning of several images).
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <functional>
 #include <limits>
+#include <numeric>
 #include <random>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "cpu/constants.h"
@@ -78,10 +82,11 @@ Binned bin(const Scene2D& s, PF pf) {
   std::vector<int64_t> counts(s.I * tiles);
   Binned b;
   b.offsets.resize(s.I * tiles);
-  intersect_count(a, counts.data(), pf);
+  IntersectScratch scratch;
+  intersect_count(a, counts.data(), scratch, pf);
   const int64_t M = exclusive_scan(counts.data(), b.offsets.data(), counts.size());
   b.ids.resize(M);
-  intersect_fill(a, b.offsets.data(), b.ids.data(), pf);
+  intersect_fill(a, b.offsets.data(), scratch, b.ids.data(), pf);
   return b;
 }
 
@@ -251,6 +256,179 @@ void test_intersection_order() {
   EXPECT(!b.ids.empty(), "no intersections");
   EXPECT(bad_order == 0, "%d adjacent entries out of (depth, index) order", bad_order);
   EXPECT(missing == 0, "%d (tile, Gaussian) pairs missing or wrongly present", missing);
+}
+
+// sort_blend_order (radix sort above 64 items, insertion sort below) against a stable comparison
+// sort: ties by index, negative depths, -0.0 == +0.0, exponents far apart.
+template <typename T>
+void test_blend_order_sort() {
+  using S = DepthSorter<T>;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> U(0, 1);
+  int bad = 0;
+  for (int64_t n : {0, 1, 2, 5, 64, 65, 300, 3000})
+    for (int mode = 0; mode < 4; ++mode) {
+      std::vector<T> dep(n);
+      for (auto& d : dep) {
+        const double u = U(rng);
+        d = mode == 0 ? T(0.01 + 10 * u)
+            : mode == 1 ? T(std::floor(5 * u) - 2)  // many ties, negatives
+            : mode == 2 ? (u < 0.5 ? T(-0.0) : (u < 0.75 ? T(0.0) : T(u - 0.875)))
+                        : T(std::ldexp(u - 0.5, int(rng() % 120) - 60));
+      }
+      std::vector<typename S::Item> items(2 * n + 1);
+      for (int64_t k = 0; k < n; ++k) items[k] = S::make(dep[k], k);
+      const auto* sorted = sort_blend_order<T>(items.data(), items.data() + n, n);
+      std::vector<int64_t> want(n);
+      std::iota(want.begin(), want.end(), int64_t(0));
+      std::stable_sort(want.begin(), want.end(), [&](int64_t l, int64_t r) { return dep[l] < dep[r]; });
+      for (int64_t k = 0; k < n; ++k) bad += S::index(sorted[k]) != want[k];
+    }
+  EXPECT(bad == 0, "sort_blend_order<%s>: %d entries differ from a stable sort by depth",
+         sizeof(T) == 4 ? "float" : "double", bad);
+}
+
+// sigma_threshold_bounds brackets sigma_threshold: |L - exact| <= eps L (with room to spare), and
+// exactly -1 below 1/255; random opacities over the float and double ranges.
+template <typename T>
+void test_sigma_threshold_bounds() {
+  std::mt19937_64 rng(5);
+  const int64_t n = 200001;
+  std::vector<T> o(n);
+  for (int64_t k = 0; k < n; ++k) {
+    const double f = std::uniform_real_distribution<double>(1, 2)(rng);
+    const int emax = sizeof(T) == 4 ? 127 : 1023;
+    o[k] = k % 3 == 0 ? T(std::uniform_real_distribution<double>(0, 1.2)(rng))
+                      : T(std::ldexp(f, int(rng() % (emax + 12)) - 12));
+  }
+  std::vector<double> L(n), eps(n);
+  sigma_threshold_bounds(o.data(), n, L.data(), eps.data());
+  int bad = 0;
+  for (int64_t k = 0; k < n; ++k) {
+    const double ex = sigma_threshold(o[k]);
+    if (ex < 0) bad += L[k] != -1.0 || eps[k] != 0.0;
+    else bad += !(L[k] == ex || std::abs(L[k] - ex) <= 0.5 * eps[k] * L[k]);
+  }
+  EXPECT(bad == 0, "sigma_threshold_bounds<%s>: %d of %lld outside their bounds",
+         sizeof(T) == 4 ? "float" : "double", bad, (long long)n);
+}
+
+// tile_rect with conic_extent's roundings spelled out as tile_rects documents them (fused where the
+// target has FMA; the compiler's own contraction of conic_extent varies with the surrounding code,
+// e.g. under the sanitizers).
+bool reference_tile_rect(double mx, double my, double qa, double qb, double qc, double L, int64_t W, int64_t H,
+                         int64_t tile, TileRect& r) {
+#if defined(__FMA__)
+  const double det = std::fma(qa, qc, -(qb * qb));
+  const auto extent = [&](double q) { return std::fma(std::sqrt(2.0 * L * (q / det)), 1.0 + 1e-6, 1e-3); };
+#else
+  const double det = qa * qc - qb * qb;
+  const auto extent = [&](double q) { return std::sqrt(2.0 * L * (q / det)) * (1.0 + 1e-6) + 1e-3; };
+#endif
+  if (!(L >= 0) || !(det > 0) || !(qa > 0)) return false;
+  const double rx = extent(qc), ry = extent(qa);
+  if (!std::isfinite(rx) || !std::isfinite(ry)) return false;
+  int64_t px0, px1, py0, py1;
+  if (!pixel_range(mx, rx, 0, W - 1, px0, px1) || !pixel_range(my, ry, 0, H - 1, py0, py1)) return false;
+  r = {int32_t(px0 / tile), int32_t(px1 / tile + 1), int32_t(py0 / tile), int32_t(py1 / tile + 1)};
+  return true;
+}
+
+// tile_rects (vectorised with AVX / AVX-512) against reference_tile_rect with the exact thresholds,
+// on means a few ulps from where m -+ r - 0.5 crosses a pixel centre, so that a one-ulp difference
+// in the extent shows; tile size 1 (pixel ranges), 16 and 12 (not a power of two). With the
+// bounds of sigma_threshold_bounds, with them widened by 1e-3 so that most of the Gaussians take
+// the exact fallback, and with the exact thresholds (no bracket).
+template <typename T>
+void test_tile_rects_boundaries(int64_t tile) {
+  std::mt19937 rng(11 + unsigned(tile));
+  std::uniform_real_distribution<double> U(0, 1);
+  const int64_t n = 100003, W = 37, H = 29;
+  std::vector<T> m2d, con, op;
+  std::vector<double> thr;
+  std::vector<int32_t> radii;
+  for (int64_t k = 0; k < n; ++k) {
+    const double sc = rng() % 4 == 0 ? 40 : 4;
+    const double sx = 0.2 + sc * U(rng), sy = 0.2 + sc * U(rng), rho = 1.98 * U(rng) - 0.99;
+    const double c00 = sx * sx, c11 = sy * sy, c01 = rho * sx * sy, det = c00 * c11 - c01 * c01;
+    con.push_back(T(c11 / det)); con.push_back(T(-c01 / det)); con.push_back(T(c00 / det));
+    if (k % 97 == 5) con[k * 3] = T(-1);  // not positive definite
+    const T o = T(k % 13 == 0 ? 0.0035 + 0.001 * U(rng) : U(rng));  // some below 1/255
+    op.push_back(o);
+    thr.push_back(sigma_threshold(o));
+    double rx = 0, ry = 0;
+    conic_extent(con[k * 3], con[k * 3 + 1], con[k * 3 + 2], thr[k], rx, ry);
+    for (int d = 0; d < 2; ++d) {
+      const double r = d ? ry : rx;
+      const int64_t j = int64_t(rng() % ((d ? H : W) + 4)) - 2;
+      double v = rng() % 2 ? j + 0.5 + r : j + 0.5 - r;
+      for (int u = int(rng() % 7) - 3; u != 0; u += u > 0 ? -1 : 1) v = std::nextafter(v, u > 0 ? 1e300 : -1e300);
+      m2d.push_back(T(v));
+    }
+    radii.push_back(k % 17 == 0 ? 0 : 1);
+  }
+  std::vector<double> L(n), eps(n), wide(n);
+  sigma_threshold_bounds(op.data(), n, L.data(), eps.data());
+  for (int64_t k = 0; k < n; ++k) wide[k] = eps[k] + 1e-3;
+  const int64_t cols = n + 16;
+  std::vector<int32_t> x0(cols), x1(cols), y0(cols), y1(cols);
+  int bad = 0, listed = 0;
+  for (const double* e : {static_cast<const double*>(eps.data()), static_cast<const double*>(wide.data()),
+                          static_cast<const double*>(nullptr)}) {
+    tile_rects(m2d.data(), con.data(), op.data(), e ? L.data() : thr.data(), e, radii.data(), n, W, H, tile,
+               x0.data(), x1.data(), y0.data(), y1.data());
+    listed = 0;
+    for (int64_t k = 0; k < n; ++k) {
+      TileRect r{0, 0, 0, 0};
+      const bool ok = radii[k] > 0 && reference_tile_rect(m2d[k * 2], m2d[k * 2 + 1], con[k * 3], con[k * 3 + 1],
+                                                          con[k * 3 + 2], thr[k], W, H, tile, r);
+      if (!ok) r = {0, 0, 0, 0};
+      listed += ok;
+      bad += (x1[k] > x0[k]) != ok || r.x0 != x0[k] || r.x1 != x1[k] || r.y0 != y0[k] || r.y1 != y1[k];
+    }
+  }
+  EXPECT(listed > n / 2 && listed < n, "tile_rects test lists %d of %lld", listed, (long long)n);
+  EXPECT(bad == 0, "tile_rects<%s> tile %lld: %d of 3 x %lld rectangles differ from the reference",
+         sizeof(T) == 4 ? "float" : "double", (long long)tile, bad, (long long)n);
+}
+
+// Binning of several images (opacity rows shared by one and by several images: bracketed and exact
+// thresholds) is the same for 1, 2 and 3 threads, float and double.
+template <typename T>
+void test_intersection_threads() {
+  std::mt19937 rng(17);
+  std::uniform_real_distribution<double> U(0, 1);
+  const int64_t I = 6, N = 400, W = 61, H = 43;
+  std::vector<T> m2d, con, op, dep;
+  std::vector<int32_t> radii;
+  for (int64_t k = 0; k < I * N; ++k) {
+    m2d.push_back(T(U(rng) * (W + 10) - 5)); m2d.push_back(T(U(rng) * (H + 10) - 5));
+    const double sx = 0.5 + 5 * U(rng), sy = 0.5 + 5 * U(rng), rho = 1.6 * U(rng) - 0.8;
+    const double c00 = sx * sx, c11 = sy * sy, c01 = rho * sx * sy, det = c00 * c11 - c01 * c01;
+    con.push_back(T(c11 / det)); con.push_back(T(-c01 / det)); con.push_back(T(c00 / det));
+    dep.push_back(T(k % 7 == 0 ? 3.0 : 1 + 4 * U(rng)));
+    radii.push_back(k % 9 == 4 ? 0 : 1);
+    op.push_back(T(U(rng)));
+  }
+  int bad = 0;
+  for (int64_t J : {I, int64_t(1)}) {
+    IntersectArgs<T> a;
+    a.I = I; a.N = N; a.J = J;
+    a.means2d = m2d.data(); a.conics = con.data(); a.opacities = op.data(); a.depths = dep.data();
+    a.radii = radii.data(); a.width = W; a.height = H; a.tile_size = 8;
+    const auto run = [&](auto pf) {
+      const int64_t tiles = a.tiles_x() * a.tiles_y();
+      std::vector<int64_t> counts(I * tiles), offsets(I * tiles);
+      IntersectScratch scratch;
+      intersect_count(a, counts.data(), scratch, pf);
+      std::vector<int32_t> ids(exclusive_scan(counts.data(), offsets.data(), counts.size()));
+      intersect_fill(a, offsets.data(), scratch, ids.data(), pf);
+      return std::make_pair(offsets, ids);
+    };
+    const auto r1 = run(SerialFor{}), r2 = run(ThreadsFor{2}), r3 = run(ThreadsFor{3});
+    bad += r1 != r2 || r1 != r3 || r1.second.empty();
+  }
+  EXPECT(bad == 0, "intersection<%s> differs between thread counts", sizeof(T) == 4 ? "float" : "double");
 }
 
 // 3D scene for projection + backward tests: S = 1, C cameras.
@@ -499,6 +677,16 @@ int main() {
   for (int64_t tile : {8, 16, 32})
     for (int64_t D : {1, 3, 64, 129}) test_dense_agreement_and_topk(tile, D);
   test_intersection_order();
+  test_blend_order_sort<float>();
+  test_blend_order_sort<double>();
+  test_intersection_threads<float>();
+  test_intersection_threads<double>();
+  test_sigma_threshold_bounds<float>();
+  test_sigma_threshold_bounds<double>();
+  for (int64_t tile : {1, 16, 12}) {
+    test_tile_rects_boundaries<float>(tile);
+    test_tile_rects_boundaries<double>(tile);
+  }
   test_projection_values();
   test_backward_finite_differences();
   test_thread_independence(5);  // run-time channel count: hit lists
