@@ -298,7 +298,7 @@ def write_report(doc: dict, out: str) -> str:
         "## Blend loop against the machine's limit",
         "",
         "One thread. Hits are the (pixel, Gaussian) pairs the blend actually composites: the length of the forward's hit "
-        "log, counted one scene at a time. Per hit, the forward evaluates σ, exp and α on its pixel's lane "
+        "log, counted one image at a time. Per hit, the forward evaluates σ, exp and α on its pixel's lane "
         "(with the other lanes of the row vector, and the rows it skips), updates T, compacts the hit and adds "
         "w·c to every channel. 'Channel FLOPs' counts only that last multiply-add per channel, the part that "
         "grows with D; the per-hit cycles against the channel FLOPs at one core's nominal peak (clock × SIMD "
