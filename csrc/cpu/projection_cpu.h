@@ -10,6 +10,7 @@
 #include <type_traits>
 
 #include "cpu/constants.h"
+#include "cpu/lanes.h"
 
 #if defined(__SSE2__)
 #include <immintrin.h>
@@ -47,19 +48,15 @@ constexpr int kProjBytes = 32;
 constexpr int kProjBytes = 16;
 #endif
 
+// The lane vectors of lanes.h at that width (V, M for comparison results, load, store), plus the
+// square root, max and min the projection needs.
 template <typename T>
-struct ProjLanes {
+struct ProjLanes : Lanes<T, kProjBytes / int(sizeof(T))> {
   static constexpr int W = kProjBytes / int(sizeof(T));
-  typedef T V __attribute__((vector_size(kProjBytes)));
-  typedef typename std::conditional<sizeof(T) == 4, int32_t, int64_t>::type I;
-  typedef I M __attribute__((vector_size(kProjBytes)));  // comparison results: -1 true, 0 false
+  using V = typename Lanes<T, W>::V;
+  using M = typename Lanes<T, W>::M;
+  using I = typename Lanes<T, W>::I;
 
-  static V load(const T* p) {
-    V v;
-    std::memcpy(&v, p, sizeof(V));
-    return v;
-  }
-  static void store(T* p, V v) { std::memcpy(p, &v, sizeof(V)); }
   static V sqrt(V x) {
 #if defined(__AVX512F__)
     // The masked forms with every lane set: the unmasked ones pass an undefined vector that trips
