@@ -210,6 +210,25 @@ inline void centre_lanes(const ProjectionArgs<T>& a, int64_t sn, int64_t count, 
   for (int k = 0; k < 3; ++k) mu[k] = ProjLanes<T>::load(col[k]);
 }
 
+// The parallel work items of both passes: every block of W Gaussians [n0, n0 + count) of every
+// scene s, with the block's world covariances and centres on lanes; f(s, n0, count, w, mu).
+// `gaussians_per_chunk` sets the parallel grain.
+template <typename T, typename ParallelFor, typename F>
+void for_each_gaussian_block(const ProjectionArgs<T>& a, int64_t gaussians_per_chunk, ParallelFor&& pf, F&& f) {
+  constexpr int W = ProjLanes<T>::W;
+  const int64_t blocks = (a.N + W - 1) / W;
+  pf(a.S * blocks, std::max<int64_t>(1, gaussians_per_chunk / W), [&](int64_t begin, int64_t end) {
+    for (int64_t item = begin; item < end; ++item) {
+      const int64_t s = item / blocks, n0 = (item % blocks) * W, count = std::min<int64_t>(W, a.N - n0);
+      WorldLanes<T> w;
+      world_covariance_lanes(a, s * a.N + n0, count, w);
+      typename ProjLanes<T>::V mu[3];
+      centre_lanes(a, s * a.N + n0, count, mu);
+      f(s, n0, count, w, mu);
+    }
+  });
+}
+
 // Forward. Outputs: means2d [S,C,N,2], conics [S,C,N,3] (a, b, c of Sigma2D^-1 = [[a,b],[b,c]]),
 // depths [S,C,N] (camera tz, also for culled ones), radii [S,C,N] (ceil(3 sqrt(lambda_max)),
 // 0 when culled by near/far or det <= 0). Culled Gaussians get zero means2d and conics.
@@ -218,35 +237,27 @@ template <typename T, typename ParallelFor>
 void projection_forward(const ProjectionArgs<T>& a, T* means2d, T* conics, T* depths, int32_t* radii, ParallelFor&& pf) {
   using L = ProjLanes<T>;
   using V = typename L::V;
-  constexpr int W = L::W;
-  const int64_t blocks = (a.N + W - 1) / W;
-  pf(a.S * blocks, std::max<int64_t>(1, 256 / W), [&](int64_t begin, int64_t end) {
-    for (int64_t item = begin; item < end; ++item) {
-      const int64_t s = item / blocks, n0 = (item % blocks) * W, count = std::min<int64_t>(W, a.N - n0);
-      WorldLanes<T> w;
-      world_covariance_lanes(a, s * a.N + n0, count, w);
-      V mu[3];
-      centre_lanes(a, s * a.N + n0, count, mu);
-      for (int64_t c = 0; c < a.C; ++c) {
-        CameraLanes<T> ct;
-        camera_lanes(a, s, c, mu, w.Sigma, ct);
-        const V tz = ct.t[2], zero = {};
-        const V m2x = ct.valid ? ct.fx * ct.t[0] / tz + ct.cx : zero;
-        const V m2y = ct.valid ? ct.fy * ct.t[1] / tz + ct.cy : zero;
-        const V qa = ct.valid ? ct.cc / ct.det : zero, qb = ct.valid ? -ct.cb / ct.det : zero;
-        const V qc = ct.valid ? ct.ca / ct.det : zero;
-        const V half_trace = T(0.5) * (ct.ca + ct.cc);
-        const V lam = half_trace + L::sqrt(L::max(half_trace * half_trace - ct.det, zero));
-        // Scatter to [S, C, N, ...]; the radius in double, one Gaussian at a time.
-        const int64_t idx0 = (s * a.C + c) * a.N + n0;
-        for (int j = 0; j < count; ++j) {
-          const int64_t idx = idx0 + j;
-          depths[idx] = tz[j];
-          means2d[idx * 2 + 0] = m2x[j]; means2d[idx * 2 + 1] = m2y[j];
-          conics[idx * 3 + 0] = qa[j]; conics[idx * 3 + 1] = qb[j]; conics[idx * 3 + 2] = qc[j];
-          const double r = std::ceil(3.0 * std::sqrt(std::max(double(lam[j]), 0.0)));
-          radii[idx] = ct.valid[j] ? int32_t(std::min(r, 2147483647.0)) : 0;
-        }
+  for_each_gaussian_block(a, 256, pf, [&](int64_t s, int64_t n0, int64_t count, const WorldLanes<T>& w,
+                                          const V* mu) {
+    for (int64_t c = 0; c < a.C; ++c) {
+      CameraLanes<T> ct;
+      camera_lanes(a, s, c, mu, w.Sigma, ct);
+      const V tz = ct.t[2], zero = {};
+      const V m2x = ct.valid ? ct.fx * ct.t[0] / tz + ct.cx : zero;
+      const V m2y = ct.valid ? ct.fy * ct.t[1] / tz + ct.cy : zero;
+      const V qa = ct.valid ? ct.cc / ct.det : zero, qb = ct.valid ? -ct.cb / ct.det : zero;
+      const V qc = ct.valid ? ct.ca / ct.det : zero;
+      const V half_trace = T(0.5) * (ct.ca + ct.cc);
+      const V lam = half_trace + L::sqrt(L::max(half_trace * half_trace - ct.det, zero));
+      // Scatter to [S, C, N, ...]; the radius in double, one Gaussian at a time.
+      const int64_t idx0 = (s * a.C + c) * a.N + n0;
+      for (int j = 0; j < count; ++j) {
+        const int64_t idx = idx0 + j;
+        depths[idx] = tz[j];
+        means2d[idx * 2 + 0] = m2x[j]; means2d[idx * 2 + 1] = m2y[j];
+        conics[idx * 3 + 0] = qa[j]; conics[idx * 3 + 1] = qb[j]; conics[idx * 3 + 2] = qc[j];
+        const double r = std::ceil(3.0 * std::sqrt(std::max(double(lam[j]), 0.0)));
+        radii[idx] = ct.valid[j] ? int32_t(std::min(r, 2147483647.0)) : 0;
       }
     }
   });
@@ -264,126 +275,119 @@ void projection_backward(const ProjectionArgs<T>& a, const T* v_means2d, const T
   using L = ProjLanes<T>;
   using V = typename L::V;
   constexpr int W = L::W;
-  const int64_t blocks = (a.N + W - 1) / W;
-  pf(a.S * blocks, std::max<int64_t>(1, 64 / W), [&](int64_t begin, int64_t end) {
-    for (int64_t item = begin; item < end; ++item) {
-      const int64_t s = item / blocks, n0 = (item % blocks) * W, count = std::min<int64_t>(W, a.N - n0);
-      const int64_t sn0 = s * a.N + n0;
-      WorldLanes<T> w;
-      world_covariance_lanes(a, sn0, count, w);
-      V mu[3];
-      centre_lanes(a, sn0, count, mu);
-      V vmu[3] = {}, vSigma[9] = {};
-      for (int64_t c = 0; c < a.C; ++c) {
-        CameraLanes<T> ct;
-        camera_lanes(a, s, c, mu, w.Sigma, ct);
-        // Cotangents as columns (zero past count).
-        alignas(64) T col[6][W] = {};
-        const int64_t idx0 = (s * a.C + c) * a.N + n0;
-        for (int j = 0; j < count; ++j) {
-          const int64_t idx = idx0 + j;
-          col[0][j] = v_means2d[idx * 2 + 0]; col[1][j] = v_means2d[idx * 2 + 1];
-          for (int k = 0; k < 3; ++k) col[2 + k][j] = v_conics[idx * 3 + k];
-          col[5][j] = v_depths[idx];
-        }
-        const V vmx = L::load(col[0]), vmy = L::load(col[1]), va = L::load(col[2]), vb = L::load(col[3]);
-        const V vc = L::load(col[4]), vdep = L::load(col[5]);
-        const V tx = ct.t[0], ty = ct.t[1], tz = ct.t[2];
-        const V tz2 = tz * tz;
-        const T fx = ct.fx, fy = ct.fy;
-        V vt0 = vmx * fx / tz, vt1 = vmy * fy / tz;
-        V vt2 = vdep + (-vmx * fx * tx / tz2 - vmy * fy * ty / tz2);
-        // conic (Q00, Q01, Q11) = (c, -b, a) / det of cov2 = (a, b, c).
-        const V ca = ct.ca, cb = ct.cb, cc = ct.cc;
-        const V id2 = T(1) / (ct.det * ct.det);
-        const V g_a = (-va * cc * cc + vb * cb * cc - vc * cb * cb) * id2;
-        const V g_b = (T(2) * va * cb * cc - vb * (ca * cc + cb * cb) + T(2) * vc * ca * cb) * id2;
-        const V g_c = (-va * cb * cb + vb * ca * cb - vc * ca * ca) * id2;
-        // Symmetric gradient of the full 2x2 cov2 (b = (c01 + c10) / 2).
-        const V G[4] = {g_a, T(0.5) * g_b, T(0.5) * g_b, g_c};
-        // cov2 = J Sc J^T: vJ = G J (Sc + Sc^T), vSc = J^T G J.
-        const V GJ[6] = {G[0] * ct.J0, G[1] * ct.J4, G[0] * ct.J2 + G[1] * ct.J5,
-                         G[2] * ct.J0, G[3] * ct.J4, G[2] * ct.J2 + G[3] * ct.J5};
-        V vJ[6];
-        for (int i = 0; i < 2; ++i)
-          for (int j = 0; j < 3; ++j) {
-            V acc = GJ[i * 3 + 0] * (ct.Sc[0 * 3 + j] + ct.Sc[j * 3 + 0]);
-            for (int k = 1; k < 3; ++k) acc += GJ[i * 3 + k] * (ct.Sc[k * 3 + j] + ct.Sc[j * 3 + k]);
-            vJ[i * 3 + j] = acc;
-          }
-        V vSc[9];
-        for (int j = 0; j < 3; ++j) {
-          vSc[0 * 3 + j] = ct.J0 * GJ[0 * 3 + j];
-          vSc[1 * 3 + j] = ct.J4 * GJ[1 * 3 + j];
-          vSc[2 * 3 + j] = ct.J2 * GJ[0 * 3 + j] + ct.J5 * GJ[1 * 3 + j];
-        }
-        // vSigma += Rw^T vSc Rw
-        const T* Rw = ct.Rw;
-        V tmp[9];
-        for (int i = 0; i < 3; ++i)
-          for (int j = 0; j < 3; ++j)
-            tmp[i * 3 + j] = Rw[0 * 3 + i] * vSc[0 * 3 + j] + Rw[1 * 3 + i] * vSc[1 * 3 + j] + Rw[2 * 3 + i] * vSc[2 * 3 + j];
-        const V zero = {};
-        for (int i = 0; i < 3; ++i)
-          for (int j = 0; j < 3; ++j)
-            vSigma[i * 3 + j] += ct.valid ? tmp[i * 3 + 0] * Rw[0 * 3 + j] + tmp[i * 3 + 1] * Rw[1 * 3 + j] +
-                                                tmp[i * 3 + 2] * Rw[2 * 3 + j]
-                                          : zero;
-        // J entries as functions of t: J00 = fx/tz, J02 = -fx ux / tz (ux = clamp(tx/tz)).
-        vt2 += -vJ[0] * fx / tz2 - vJ[4] * fy / tz2;
-        vt2 += vJ[2] * fx * ct.ux / tz2;
-        vt2 += vJ[5] * fy * ct.uy / tz2;
-        vt0 = ct.ux_free ? vt0 + -vJ[2] * fx / tz2 : vt0;
-        vt2 = ct.ux_free ? vt2 + vJ[2] * fx * tx / (tz2 * tz) : vt2;
-        vt1 = ct.uy_free ? vt1 + -vJ[5] * fy / tz2 : vt1;
-        vt2 = ct.uy_free ? vt2 + vJ[5] * fy * ty / (tz2 * tz) : vt2;
-        vt0 = ct.valid ? vt0 : zero;
-        vt1 = ct.valid ? vt1 : zero;
-        vt2 = ct.valid ? vt2 : vdep;
-        for (int j = 0; j < 3; ++j) vmu[j] += Rw[0 * 3 + j] * vt0 + Rw[1 * 3 + j] * vt1 + Rw[2 * 3 + j] * vt2;
-      }
-      // Outputs as columns, scattered below.
-      alignas(64) T out[9][W];
-      for (int k = 0; k < 3; ++k) L::store(out[k], vmu[k]);
-      for (int j = 0; j < count; ++j)
-        for (int k = 0; k < 3; ++k) v_means[(sn0 + j) * 3 + k] = out[k][j];
-      if (a.quats == nullptr) {
-        for (int k = 0; k < 9; ++k) L::store(out[k], vSigma[k]);
-        for (int j = 0; j < count; ++j)
-          for (int k = 0; k < 9; ++k) v_covars[(sn0 + j) * 9 + k] = out[k][j];
-        continue;
-      }
-      // Sigma = M M^T -> vM = (vSigma + vSigma^T) M ; M = Rq diag(s).
-      V vM[9];
-      for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j) {
-          V acc = (vSigma[i * 3 + 0] + vSigma[0 * 3 + i]) * w.M[0 * 3 + j];
-          for (int k = 1; k < 3; ++k) acc += (vSigma[i * 3 + k] + vSigma[k * 3 + i]) * w.M[k * 3 + j];
-          vM[i * 3 + j] = acc;
-        }
-      V vR[9], vs[3];
-      for (int j = 0; j < 3; ++j) {
-        V acc = vM[0 * 3 + j] * w.R[0 * 3 + j];
-        for (int i = 0; i < 3; ++i) {
-          vR[i * 3 + j] = vM[i * 3 + j] * w.scale[j];
-          if (i > 0) acc += vM[i * 3 + j] * w.R[i * 3 + j];
-        }
-        vs[j] = acc;
-      }
-      const V qw = w.q[0], x = w.q[1], y = w.q[2], z = w.q[3];
-      V vq[4];
-      vq[0] = 2 * (-z * vR[1] + y * vR[2] + z * vR[3] - x * vR[5] - y * vR[6] + x * vR[7]);
-      vq[1] = 2 * (y * vR[1] + z * vR[2] + y * vR[3] - 2 * x * vR[4] - qw * vR[5] + z * vR[6] + qw * vR[7] - 2 * x * vR[8]);
-      vq[2] = 2 * (-2 * y * vR[0] + x * vR[1] + qw * vR[2] + x * vR[3] + z * vR[5] - qw * vR[6] + z * vR[7] - 2 * y * vR[8]);
-      vq[3] = 2 * (-2 * z * vR[0] - qw * vR[1] + x * vR[2] + qw * vR[3] - 2 * z * vR[4] + y * vR[5] + x * vR[6] + y * vR[7]);
-      // Through q_unit = q / |q|: vq_raw = (vq - q_unit (q_unit . vq)) / |q|.
-      const V dot = qw * vq[0] + x * vq[1] + y * vq[2] + z * vq[3];
-      for (int k = 0; k < 3; ++k) L::store(out[k], vs[k]);
-      for (int k = 0; k < 4; ++k) L::store(out[3 + k], (vq[k] - w.q[k] * dot) * w.inv);
+  for_each_gaussian_block(a, 64, pf, [&](int64_t s, int64_t n0, int64_t count, const WorldLanes<T>& w,
+                                         const V* mu) {
+    const int64_t sn0 = s * a.N + n0;
+    V vmu[3] = {}, vSigma[9] = {};
+    for (int64_t c = 0; c < a.C; ++c) {
+      CameraLanes<T> ct;
+      camera_lanes(a, s, c, mu, w.Sigma, ct);
+      // Cotangents as columns (zero past count).
+      alignas(64) T col[6][W] = {};
+      const int64_t idx0 = (s * a.C + c) * a.N + n0;
       for (int j = 0; j < count; ++j) {
-        for (int k = 0; k < 3; ++k) v_scales[(sn0 + j) * 3 + k] = out[k][j];
-        for (int k = 0; k < 4; ++k) v_quats[(sn0 + j) * 4 + k] = out[3 + k][j];
+        const int64_t idx = idx0 + j;
+        col[0][j] = v_means2d[idx * 2 + 0]; col[1][j] = v_means2d[idx * 2 + 1];
+        for (int k = 0; k < 3; ++k) col[2 + k][j] = v_conics[idx * 3 + k];
+        col[5][j] = v_depths[idx];
       }
+      const V vmx = L::load(col[0]), vmy = L::load(col[1]), va = L::load(col[2]), vb = L::load(col[3]);
+      const V vc = L::load(col[4]), vdep = L::load(col[5]);
+      const V tx = ct.t[0], ty = ct.t[1], tz = ct.t[2];
+      const V tz2 = tz * tz;
+      const T fx = ct.fx, fy = ct.fy;
+      V vt0 = vmx * fx / tz, vt1 = vmy * fy / tz;
+      V vt2 = vdep + (-vmx * fx * tx / tz2 - vmy * fy * ty / tz2);
+      // conic (Q00, Q01, Q11) = (c, -b, a) / det of cov2 = (a, b, c).
+      const V ca = ct.ca, cb = ct.cb, cc = ct.cc;
+      const V id2 = T(1) / (ct.det * ct.det);
+      const V g_a = (-va * cc * cc + vb * cb * cc - vc * cb * cb) * id2;
+      const V g_b = (T(2) * va * cb * cc - vb * (ca * cc + cb * cb) + T(2) * vc * ca * cb) * id2;
+      const V g_c = (-va * cb * cb + vb * ca * cb - vc * ca * ca) * id2;
+      // Symmetric gradient of the full 2x2 cov2 (b = (c01 + c10) / 2).
+      const V G[4] = {g_a, T(0.5) * g_b, T(0.5) * g_b, g_c};
+      // cov2 = J Sc J^T: vJ = G J (Sc + Sc^T), vSc = J^T G J.
+      const V GJ[6] = {G[0] * ct.J0, G[1] * ct.J4, G[0] * ct.J2 + G[1] * ct.J5,
+                       G[2] * ct.J0, G[3] * ct.J4, G[2] * ct.J2 + G[3] * ct.J5};
+      V vJ[6];
+      for (int i = 0; i < 2; ++i)
+        for (int j = 0; j < 3; ++j) {
+          V acc = GJ[i * 3 + 0] * (ct.Sc[0 * 3 + j] + ct.Sc[j * 3 + 0]);
+          for (int k = 1; k < 3; ++k) acc += GJ[i * 3 + k] * (ct.Sc[k * 3 + j] + ct.Sc[j * 3 + k]);
+          vJ[i * 3 + j] = acc;
+        }
+      V vSc[9];
+      for (int j = 0; j < 3; ++j) {
+        vSc[0 * 3 + j] = ct.J0 * GJ[0 * 3 + j];
+        vSc[1 * 3 + j] = ct.J4 * GJ[1 * 3 + j];
+        vSc[2 * 3 + j] = ct.J2 * GJ[0 * 3 + j] + ct.J5 * GJ[1 * 3 + j];
+      }
+      // vSigma += Rw^T vSc Rw
+      const T* Rw = ct.Rw;
+      V tmp[9];
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+          tmp[i * 3 + j] = Rw[0 * 3 + i] * vSc[0 * 3 + j] + Rw[1 * 3 + i] * vSc[1 * 3 + j] + Rw[2 * 3 + i] * vSc[2 * 3 + j];
+      const V zero = {};
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+          vSigma[i * 3 + j] += ct.valid ? tmp[i * 3 + 0] * Rw[0 * 3 + j] + tmp[i * 3 + 1] * Rw[1 * 3 + j] +
+                                              tmp[i * 3 + 2] * Rw[2 * 3 + j]
+                                        : zero;
+      // J entries as functions of t: J00 = fx/tz, J02 = -fx ux / tz (ux = clamp(tx/tz)).
+      vt2 += -vJ[0] * fx / tz2 - vJ[4] * fy / tz2;
+      vt2 += vJ[2] * fx * ct.ux / tz2;
+      vt2 += vJ[5] * fy * ct.uy / tz2;
+      vt0 = ct.ux_free ? vt0 + -vJ[2] * fx / tz2 : vt0;
+      vt2 = ct.ux_free ? vt2 + vJ[2] * fx * tx / (tz2 * tz) : vt2;
+      vt1 = ct.uy_free ? vt1 + -vJ[5] * fy / tz2 : vt1;
+      vt2 = ct.uy_free ? vt2 + vJ[5] * fy * ty / (tz2 * tz) : vt2;
+      vt0 = ct.valid ? vt0 : zero;
+      vt1 = ct.valid ? vt1 : zero;
+      vt2 = ct.valid ? vt2 : vdep;
+      for (int j = 0; j < 3; ++j) vmu[j] += Rw[0 * 3 + j] * vt0 + Rw[1 * 3 + j] * vt1 + Rw[2 * 3 + j] * vt2;
+    }
+    // Outputs as columns, scattered below.
+    alignas(64) T out[9][W];
+    for (int k = 0; k < 3; ++k) L::store(out[k], vmu[k]);
+    for (int j = 0; j < count; ++j)
+      for (int k = 0; k < 3; ++k) v_means[(sn0 + j) * 3 + k] = out[k][j];
+    if (a.quats == nullptr) {
+      for (int k = 0; k < 9; ++k) L::store(out[k], vSigma[k]);
+      for (int j = 0; j < count; ++j)
+        for (int k = 0; k < 9; ++k) v_covars[(sn0 + j) * 9 + k] = out[k][j];
+      return;  // this block is done (covariances given: no quats or scales)
+    }
+    // Sigma = M M^T -> vM = (vSigma + vSigma^T) M ; M = Rq diag(s).
+    V vM[9];
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        V acc = (vSigma[i * 3 + 0] + vSigma[0 * 3 + i]) * w.M[0 * 3 + j];
+        for (int k = 1; k < 3; ++k) acc += (vSigma[i * 3 + k] + vSigma[k * 3 + i]) * w.M[k * 3 + j];
+        vM[i * 3 + j] = acc;
+      }
+    V vR[9], vs[3];
+    for (int j = 0; j < 3; ++j) {
+      V acc = vM[0 * 3 + j] * w.R[0 * 3 + j];
+      for (int i = 0; i < 3; ++i) {
+        vR[i * 3 + j] = vM[i * 3 + j] * w.scale[j];
+        if (i > 0) acc += vM[i * 3 + j] * w.R[i * 3 + j];
+      }
+      vs[j] = acc;
+    }
+    const V qw = w.q[0], x = w.q[1], y = w.q[2], z = w.q[3];
+    V vq[4];
+    vq[0] = 2 * (-z * vR[1] + y * vR[2] + z * vR[3] - x * vR[5] - y * vR[6] + x * vR[7]);
+    vq[1] = 2 * (y * vR[1] + z * vR[2] + y * vR[3] - 2 * x * vR[4] - qw * vR[5] + z * vR[6] + qw * vR[7] - 2 * x * vR[8]);
+    vq[2] = 2 * (-2 * y * vR[0] + x * vR[1] + qw * vR[2] + x * vR[3] + z * vR[5] - qw * vR[6] + z * vR[7] - 2 * y * vR[8]);
+    vq[3] = 2 * (-2 * z * vR[0] - qw * vR[1] + x * vR[2] + qw * vR[3] - 2 * z * vR[4] + y * vR[5] + x * vR[6] + y * vR[7]);
+    // Through q_unit = q / |q|: vq_raw = (vq - q_unit (q_unit . vq)) / |q|.
+    const V dot = qw * vq[0] + x * vq[1] + y * vq[2] + z * vq[3];
+    for (int k = 0; k < 3; ++k) L::store(out[k], vs[k]);
+    for (int k = 0; k < 4; ++k) L::store(out[3 + k], (vq[k] - w.q[k] * dot) * w.inv);
+    for (int j = 0; j < count; ++j) {
+      for (int k = 0; k < 3; ++k) v_scales[(sn0 + j) * 3 + k] = out[k][j];
+      for (int k = 0; k < 4; ++k) v_quats[(sn0 + j) * 4 + k] = out[3 + k][j];
     }
   });
 }

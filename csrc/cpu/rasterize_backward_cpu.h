@@ -156,8 +156,6 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
   using LD = Lanes<double, G>;
   using VD = typename LD::V;
   using Index = typename HitArrays<T>::Index;
-  constexpr int kShift = TS == 8 ? 3 : TS == 16 ? 4 : 5;
-  static_assert((1 << kShift) == TS, "tile sizes are 8, 16 or 32");
   const double mxk = double(mx), myk = double(my), qak = double(qa), qbk = double(qb), qck = double(qc);
   const VD zero = LD::broadcast(0.0);
   const typename LT::V alpha_max = LT::broadcast(T(kAlphaMax));
@@ -182,7 +180,7 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
     typename LT::M pi;
     std::memcpy(&pi, idx, sizeof(pi));
     const VD px = __builtin_convertvector(pi & Index(TS - 1), VD);
-    const VD py = __builtin_convertvector(pi >> kShift, VD);
+    const VD py = __builtin_convertvector(pi >> kTileShift<TS>, VD);
     const VD dx = mxk - (px + (double(x0) + 0.5));
     const VD dy = myk - (py + (double(y0) + 0.5));
     vmx += v_sigma * (qak * dx + qbk * dy);
@@ -287,7 +285,6 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     // A pixel outside the tile's part of the image (a log that is not this forward's) is flagged
     // and turned into a no-op hit instead of being used as an index.
     std::fill(s.ftrans.begin(), s.ftrans.end(), T(1));
-    constexpr int kShift = TS == 8 ? 3 : TS == 16 ? 4 : 5;
     for (int64_t k = 0; k < g.size; ++k) {
       const int64_t h0 = log->entry_start[e0 + k], nh = log->entry_start[e0 + k + 1] - h0;
       if (nh > TS * TS) {  // at most one hit per pixel
@@ -301,7 +298,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       for (int64_t h = 0; h < nh; ++h) {
         const int32_t p = log->pixel[h0 + h];
         T gauss = log->gauss[h0 + h], trans = log->trans[h0 + h];
-        if (p >= 0 && (p & (TS - 1)) < tw && (p >> kShift) < th) {
+        if (p >= 0 && (p & (TS - 1)) < tw && (p >> kTileShift<TS>) < th) {
           hits.p[h] = typename HitArrays<T>::Index(p);
           s.ftrans[p] = trans * (T(1) - hit_alpha(opk, gauss));
         } else {

@@ -91,6 +91,11 @@ inline T hit_alpha(T opacity, T gauss) {
   return std::min(T(kAlphaMax), opacity * gauss);
 }
 
+// log2(TS): tile-local pixel p = ly * TS + lx has lx = p & (TS - 1) and ly = p >> kTileShift<TS>.
+template <int TS>
+constexpr int kTileShift = TS == 8 ? 3 : TS == 16 ? 4 : 5;
+static_assert((1 << kTileShift<8>) == 8 && (1 << kTileShift<16>) == 16 && (1 << kTileShift<32>) == 32);
+
 // Lanes of one blend row vector: 64 bytes, or the whole tile row when that is narrower.
 template <typename T, int TS>
 constexpr int kBlendLanes = TS < int(64 / sizeof(T)) ? TS : int(64 / sizeof(T));
