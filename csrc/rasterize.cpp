@@ -109,6 +109,10 @@ Checked check_raster_inputs(const at::Tensor& means2d, const at::Tensor& conics,
   return r;
 }
 
+// A hit log whose starts or pixels do not fit these tile lists (checked before and during the backward).
+constexpr const char* kForeignLog =
+    "hit_starts / hit_pixels do not match tile_offsets and flat_ids (pass the forward's own log)";
+
 template <typename T>
 cpu::RasterArgs<T> make_args(const Checked& c, int64_t width, int64_t height, int64_t tile_size, bool expected_depth) {
   cpu::RasterArgs<T> a;
@@ -143,16 +147,15 @@ RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor
   at::Tensor out_alphas = at::empty({c.I, height, width, 1}, opts);
   at::Tensor topk_ids = empty_large({c.I, height, width, topk}, opts.dtype(at::kInt));
   at::Tensor topk_weights = empty_large({c.I, height, width, topk}, opts);
-  at::Tensor hit_starts = at::empty({keep_hits ? c.M + 1 : 0}, opts.dtype(at::kLong));
+  const int64_t max_hits = cpu::hit_log_budget(at::get_num_threads());
+  const bool logging = keep_hits && cpu::hit_log_worth_keeping(c.M, max_hits);
+  at::Tensor hit_starts = at::empty({logging ? c.M + 1 : 0}, opts.dtype(at::kLong));
   at::Tensor hit_pixels, hit_values;
   AT_DISPATCH_FLOATING_TYPES(c.means2d.scalar_type(), "rasterize_to_pixels", [&] {
     const auto a = make_args<scalar_t>(c, width, height, tile_size, expected_depth);
     using Builder = cpu::HitLogBuilder<scalar_t>;
     std::unique_ptr<Builder> log;
-    // A batch whose log would overflow anyway (most intersections blend several pixels) replays at
-    // once instead of logging its first part for nothing.
-    const int64_t max_hits = Builder::kMaxCachedHits * at::get_num_threads();
-    if (keep_hits && c.M <= max_hits / 4) log = std::make_unique<Builder>(a, hit_starts.data_ptr<int64_t>(), max_hits);
+    if (logging) log = std::make_unique<Builder>(a, hit_starts.data_ptr<int64_t>(), max_hits);
     cpu::rasterize_forward(a, topk, out_colors.data_ptr<scalar_t>(), out_alphas.data_ptr<scalar_t>(),
                            topk > 0 ? topk_ids.data_ptr<int32_t>() : nullptr,
                            topk > 0 ? topk_weights.data_ptr<scalar_t>() : nullptr, AtParallelFor{}, log.get());
@@ -161,8 +164,8 @@ RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor
       hit_values = at::empty({2, log->total()}, opts);
       log->write(hit_pixels.data_ptr<int16_t>(), hit_values.data_ptr<scalar_t>(),
                  hit_values.data_ptr<scalar_t>() + log->total(), AtParallelFor{});
-    } else {
-      hit_starts = at::empty({0}, opts.dtype(at::kLong));  // none kept: the backward replays
+    } else if (log) {
+      hit_starts = at::empty({0}, opts.dtype(at::kLong));  // overflowed: the backward replays
     }
   });
   if (!hit_pixels.defined()) {
@@ -223,12 +226,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
       const int64_t H = log_pixels.size(0);
       log = {log_starts.data_ptr<int64_t>(), log_pixels.data_ptr<int16_t>(), log_values.data_ptr<scalar_t>(),
              log_values.data_ptr<scalar_t>() + H};
-      TORCH_CHECK(cpu::hit_log_starts_are_valid(a, log, log_starts.numel(), H),
-                  "hit_starts / hit_pixels do not match tile_offsets and flat_ids (pass the forward's own log)");
+      TORCH_CHECK(cpu::hit_log_starts_are_valid(a, log, log_starts.numel(), H), kForeignLog);
     }
     const bool log_fits = cpu::rasterize_backward(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(), g,
                                                   at::get_num_threads(), AtParallelFor{}, has_log ? &log : nullptr);
-    TORCH_CHECK(log_fits, "hit_starts / hit_pixels do not match tile_offsets and flat_ids (pass the forward's own log)");
+    TORCH_CHECK(log_fits, kForeignLog);
   });
   return {v_means2d, v_conics, v_colors, v_opac, v_depths, v_bg};
 }

@@ -19,7 +19,7 @@ namespace geal_splat {
 //   tile_offsets int64 [I, tiles_y, tiles_x], flat_ids int32 [M]: from intersect_tiles
 //   topk: number of largest contributors alpha_i T_i to report per pixel (0: none)
 //   keep_hits: keep the hit log (cpu/hit_log.h) for the backward, which then skips its replay;
-//              dropped (empty outputs) when it would exceed HitLogBuilder::kMaxCachedHits per thread
+//              dropped (empty outputs) when it would exceed kHitLogHitsPerThread per thread
 // Returns render_colors [I, H, W, D'] (D' = D + 1 with depths, D without), render_alphas
 // [I, H, W, 1] (1 - T_final), topk_ids int32 [I, H, W, K] (Gaussian index n, -1 where empty),
 // topk_weights [I, H, W, K] (decreasing, ties keep the front-most, 0 where empty; K = topk), and

@@ -43,6 +43,18 @@ bool hit_log_starts_are_valid(const RasterArgs<T>& a, const HitLogView<T>& log, 
   return true;
 }
 
+// Hits per thread that a log is meant for. Big batches replay instead: their log would cost the
+// forward, in fresh memory, about as much as it saves the backward.
+constexpr int64_t kHitLogHitsPerThread = int64_t(1) << 21;
+
+// The max_hits of a forward's log on `threads` threads.
+inline int64_t hit_log_budget(int64_t threads) { return kHitLogHitsPerThread * threads; }
+
+// Whether a forward of M intersections should log at all: a batch whose log would overflow anyway
+// (most intersections blend several pixels) replays at once instead of logging its first part for
+// nothing.
+inline bool hit_log_worth_keeping(int64_t M, int64_t budget) { return M <= budget / 4; }
+
 // Collects the hits of a forward's parallel chunks (each chunk, a range of (image, tile) items run
 // by one thread, appends to its own storage and writes chunk-relative entry starts), then
 // concatenates them in item order into the caller's arrays. Keeping stops, and the log is dropped,
@@ -108,10 +120,8 @@ class HitLogBuilder {
     entry_start_[a_.M] = base[n];
   }
 
-  // Hits per thread that a log is meant for (callers pass max_hits = threads x this; see the pool
-  // below). Big batches replay instead: their log would cost the forward, in fresh memory, about
-  // as much as it saves the backward.
-  static constexpr int64_t kMaxCachedHits = int64_t(1) << 21;
+  // Hits per thread that a log is meant for (see hit_log_budget and the pool below).
+  static constexpr int64_t kMaxCachedHits = kHitLogHitsPerThread;
 
  private:
   // Storage kept between calls: growing a fresh buffer call after call costs page faults and copies

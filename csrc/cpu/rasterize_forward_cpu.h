@@ -72,9 +72,10 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     std::vector<int64_t> pix(TS * TS);
     // Tile-local accumulator [TS * TS, Dp] with 64-byte rows: the image rows of a wide render are
     // neither aligned nor contiguous, and the per-hit loads and stores would straddle cache lines.
-    const int64_t Dp = kD > 0 ? kD : (D + kBlock<T> - 1) / kBlock<T> * kBlock<T>;
-    std::vector<T, AlignedAllocator<T>> acc(TS * TS * Dp), accd(TS * TS);
+    // Row mode (see RowAccumulator) uses the planar accumulator instead.
     const bool row_mode = kD > 0 && K == 0;
+    const int64_t Dp = kD > 0 ? kD : (D + kBlock<T> - 1) / kBlock<T> * kBlock<T>;
+    std::vector<T, AlignedAllocator<T>> acc(row_mode ? 0 : TS * TS * Dp), accd(row_mode ? 0 : TS * TS);
     std::vector<T, AlignedAllocator<T>> planar(row_mode ? (kD + 1) * TS * TS : 0);
     for (int64_t item = begin; item < end; ++item) {
       const auto [image, x0, y0, tw, th] = a.tile_rect(item);
@@ -137,12 +138,13 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
           T* o = out_colors + pix[p] * Dout;
           if (row_mode) {
             for (int64_t d = 0; d < D; ++d) o[d] = planar[d * TS * TS + p] + (bg ? trans * bg[d] : T(0));
-          } else if (bg) {
-            const T* src = acc.data() + p * Dp;
-            for (int64_t d = 0; d < D; ++d) o[d] = src[d] + trans * bg[d];
           } else {
             const T* src = acc.data() + p * Dp;
-            std::copy(src, src + D, o);
+            if (bg) {
+              for (int64_t d = 0; d < D; ++d) o[d] = src[d] + trans * bg[d];
+            } else {
+              std::copy(src, src + D, o);
+            }
           }
           const T dsum = row_mode ? planar[D * TS * TS + p] : accd[p];
           if (depth) o[D] = a.expected_depth ? dsum / std::max(alpha, T(kExpectedDepthMinAlpha)) : dsum;
