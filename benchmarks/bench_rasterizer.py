@@ -192,8 +192,7 @@ def _breakdown(cfg: dict, scene: dict, torch) -> dict:
     for name, fn in (("projection", proj), ("intersection (binning + sort)", isect), ("blend forward", blend),
                      ("blend backward", blend_bwd), ("projection backward", proj_bwd)):
         parts[name] = _timed(fn, cfg["warmup"], cfg["repeats"], cfg["min_time"])
-    pairs = int(flat_ids.numel()) * ts * ts  # every pixel of a tile against its whole list (upper bound)
-    return {"parts": parts, "n_intersections": int(flat_ids.numel()), "pair_upper_bound": pairs,
+    return {"parts": parts, "n_intersections": int(flat_ids.numel()),
             "n_hits": _count_hits(ops, m2d, con, feats, opac, dep, rad, S, C, W, H, ts),
             "log_kept": int(hit_log[0].numel()) > 0, "blend_channels": int(render.shape[-1]), "n_images": I}
 
