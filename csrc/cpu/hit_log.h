@@ -120,14 +120,11 @@ class HitLogBuilder {
     entry_start_[a_.M] = base[n];
   }
 
-  // Hits per thread that a log is meant for (see hit_log_budget and the pool below).
-  static constexpr int64_t kMaxCachedHits = kHitLogHitsPerThread;
-
  private:
   // Storage kept between calls: growing a fresh buffer call after call costs page faults and copies
   // worth the whole blend of a small render. A process-wide pool (not thread_local: a worker thread
   // may end before the builder that borrowed its storage), at most kPoolSize buffers of at most
-  // 2 x kMaxCachedHits hits each (48 MB for float; the doubling growth may overshoot the budget).
+  // 2 x kHitLogHitsPerThread hits each (48 MB for float; the doubling growth may overshoot the budget).
   static constexpr size_t kPoolSize = 16;
   struct Pool {
     std::mutex mutex;
@@ -146,7 +143,7 @@ class HitLogBuilder {
     return s;
   }
   static void give_back(std::unique_ptr<HitStorage<T>> s) {
-    if (!s || s->capacity > 2 * kMaxCachedHits) return;
+    if (!s || s->capacity > 2 * kHitLogHitsPerThread) return;
     Pool& p = pool();
     std::lock_guard<std::mutex> lock(p.mutex);
     if (p.free.size() < kPoolSize) p.free.push_back(std::move(s));
