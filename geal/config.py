@@ -336,6 +336,10 @@ def from_dict(raw: Any, source: str = "config") -> RunConfig:
 def load(path: str | os.PathLike) -> RunConfig:
     """Read and validate a YAML run configuration.
 
+    Name resolution: an argument that is an existing *file* is read as that file; otherwise a name
+    of a shipped configuration (``default``, ``quickstart``) reads the shipped one, even when the
+    working directory holds a folder of that name (``geal quickstart --out quickstart`` makes one).
+
     Args:
         path: a .yaml/.yml file, or the name of a shipped configuration (``default``, ``quickstart``).
 
@@ -343,16 +347,16 @@ def load(path: str | os.PathLike) -> RunConfig:
         The validated RunConfig.
 
     Raises:
-        FileNotFoundError: no such file or shipped configuration.
+        FileNotFoundError: no such file or shipped configuration (a folder is not a configuration).
         ValueError: the file is not valid YAML, or a key or value is wrong.
     """
     path = os.fspath(path)
-    if not os.path.exists(path) and path in shipped_configs():
+    shipped = shipped_configs()
+    if not os.path.isfile(path) and path in shipped:
         path = shipped_config_path(path)
     if not os.path.isfile(path):
-        raise FileNotFoundError(
-            f"--config: no such file {path!r} (shipped configurations: {', '.join(shipped_configs())})"
-        )
+        problem = f"{path!r} is a folder, not a file" if os.path.isdir(path) else f"no such file {path!r}"
+        raise FileNotFoundError(f"--config: {problem} (shipped configurations: {', '.join(shipped)})")
     try:
         with open(path, "r", encoding="utf-8") as handle:
             raw = yaml.safe_load(handle)

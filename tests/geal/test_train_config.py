@@ -62,3 +62,23 @@ def test_missing_file_and_bad_yaml(tmp_path):
     bad.write_text("stage1: [unclosed\n")
     with pytest.raises(ValueError, match="not valid YAML"):
         config.load(bad)
+
+
+def test_shipped_names_resolve_even_beside_folders_of_the_same_name(tmp_path, monkeypatch):
+    # `geal quickstart --out quickstart` (or any run folder named like a configuration) must not hide
+    # the shipped configuration from later commands run in the same directory.
+    (tmp_path / "quickstart" / "stage1").mkdir(parents=True)
+    (tmp_path / "default").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert config.load("quickstart").to_dict() == config.load(config.shipped_config_path("quickstart")).to_dict()
+    assert config.load("default").stage1.epochs == 50
+    assert config.load("quickstart").stage1.epochs < 50
+
+
+def test_an_existing_file_wins_over_a_shipped_name_and_a_folder_is_refused(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "quickstart").write_text("seed: 11\n")
+    assert config.load("quickstart").seed == 11
+    (tmp_path / "runs").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"--config: 'runs' is a folder, not a file.*shipped configurations"):
+        config.load("runs")
