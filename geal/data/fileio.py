@@ -2,6 +2,16 @@
 import numpy as np
 
 
+def as_float32_array(value, where: str) -> np.ndarray:
+    """``np.asarray(value, float32)``, with ragged or non-numeric content (lists of rows of different
+    lengths, strings, objects) reported as a ValueError naming ``where`` instead of numpy's message."""
+    try:
+        return np.asarray(value, dtype=np.float32)
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"{where}: expected a numeric array, got ragged or non-numeric data "
+                         f"({type(value).__name__}: {str(error).splitlines()[0]})") from None
+
+
 def check_cloud(points, where: str, min_points: int = 2) -> np.ndarray:
     """Validate a point cloud and return it as float32 [N, 3].
 
@@ -11,9 +21,10 @@ def check_cloud(points, where: str, min_points: int = 2) -> np.ndarray:
         min_points: clouds with fewer points are rejected (one point cannot be normalised).
 
     Raises:
-        ValueError: wrong shape, too few points, or non-finite coordinates (with the first bad row).
+        ValueError: ragged or non-numeric data, wrong shape, too few points, or non-finite coordinates
+            (with the first bad row).
     """
-    array = np.asarray(points, dtype=np.float32)
+    array = as_float32_array(points, where)
     if array.ndim != 2 or array.shape[1] != 3:
         raise ValueError(f"{where}: points must have shape [N, 3], got {list(array.shape)}")
     if array.shape[0] < min_points:
@@ -27,7 +38,7 @@ def check_cloud(points, where: str, min_points: int = 2) -> np.ndarray:
 
 def check_scores(scores, num_points: int, where: str, width=None) -> np.ndarray:
     """Validate per-point scores (shape [N] or [N, width], finite, within [0, 1]) as float32."""
-    array = np.asarray(scores, dtype=np.float32)
+    array = as_float32_array(scores, where)
     expected = (num_points,) if width is None else (num_points, width)
     if array.shape != expected:
         raise ValueError(f"{where}: scores must have shape {list(expected)}, got {list(array.shape)}")

@@ -10,6 +10,7 @@ plus one ``Affordance-Question.csv`` (see :mod:`geal.data.questions`). Corrupted
 ``geal corrupt`` use the same files for one split, with any N per object. The writers spell names
 as the release does (classes lowercase, "wrap_grasp"), so LASO's own loader reads geal's files.
 """
+import collections
 import pickle
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import numpy as np
 
 from geal.data.constants import canonical_affordance, canonical_class, check_split, laso_affordance_spelling
 from geal.atomic import atomic_write
-from geal.data.fileio import check_cloud, check_scores
+from geal.data.fileio import as_float32_array, check_cloud, check_scores
 
 
 def annotation_path(root, split: str) -> Path:
@@ -33,14 +34,82 @@ def is_laso_folder(root) -> bool:
     return any(annotation_path(root, split).is_file() for split in ("train", "val", "test"))
 
 
+def _numpy_globals() -> dict:
+    """The (module, name) pairs numpy's own array pickles refer to, mapped to the real objects.
+
+    Pickles written by numpy 1.x name ``numpy.core.multiarray``, numpy 2.x ``numpy._core.multiarray``;
+    both spellings map to the objects of the numpy installed here."""
+    try:
+        from numpy._core import multiarray, numeric
+    except ImportError:  # numpy 1.x
+        from numpy.core import multiarray, numeric
+    allowed = {}
+    for prefix in ("numpy.core", "numpy._core"):
+        allowed[(f"{prefix}.multiarray", "_reconstruct")] = multiarray._reconstruct
+        allowed[(f"{prefix}.multiarray", "scalar")] = multiarray.scalar  # numpy scalars (np.float32(0.5), ...)
+        allowed[(f"{prefix}.numeric", "_frombuffer")] = numeric._frombuffer  # arrays in protocol 5
+    allowed[("numpy", "ndarray")] = np.ndarray
+    allowed[("numpy", "dtype")] = np.dtype
+    return allowed
+
+
+def _allowed_globals() -> dict:
+    import _codecs
+
+    allowed = _numpy_globals()
+    # protocol 0-2 pickles spell bytes as _codecs.encode(str, "latin1")
+    allowed[("_codecs", "encode")] = _codecs.encode
+    for name, value in (("set", set), ("frozenset", frozenset), ("complex", complex), ("bytearray", bytearray)):
+        allowed[("builtins", name)] = value
+        allowed[("__builtin__", name)] = value  # protocol-2 pickles written by Python 2
+    allowed[("collections", "OrderedDict")] = collections.OrderedDict
+    return allowed
+
+
+class _LasoUnpickler(pickle.Unpickler):
+    """An unpickler that builds only what LASO's files hold: numpy arrays, dtypes and scalars, and
+    builtin containers and scalars. Any other global (a function such as ``os.system``, a class of
+    some library) is refused before anything is called, so a crafted file cannot run code."""
+
+    _ALLOWED = None
+
+    def __init__(self, handle, path: Path):
+        super().__init__(handle)
+        self._path = path
+        if _LasoUnpickler._ALLOWED is None:
+            _LasoUnpickler._ALLOWED = _allowed_globals()
+
+    def find_class(self, module, name):
+        found = self._ALLOWED.get((module, name))
+        if found is None:
+            raise UnsafePickleError(
+                f"{self._path}: refused to load this pickle: it asks for {module}.{name}, which a LASO file "
+                f"never holds (only numpy arrays, dtypes and scalars and builtin containers and scalars are "
+                f"allowed). The file may have been crafted to run code; nothing from it was executed")
+        return found
+
+    def persistent_load(self, pid):
+        raise UnsafePickleError(f"{self._path}: refused to load this pickle: it uses persistent ids, which a "
+                                f"LASO file never holds")
+
+
+class UnsafePickleError(ValueError):
+    """A LASO pickle asked for something other than numpy arrays and builtin values."""
+
+
 def _load_pickle(path: Path):
     if not path.is_file():
         raise FileNotFoundError(f"LASO file not found: {path}")
     try:
         with open(path, "rb") as handle:
-            return pickle.load(handle)
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as error:
-        raise ValueError(f"{path}: not a readable pickle ({error})") from None
+            return _LasoUnpickler(handle, path).load()
+    except UnsafePickleError:
+        raise
+    except MemoryError:
+        raise MemoryError(f"{path}: not enough memory to read this pickle ({path.stat().st_size} bytes)") from None
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError, TypeError, IndexError,
+            KeyError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: not a readable pickle ({type(error).__name__}: {error})") from None
 
 
 def read_laso_split(root, split: str):
@@ -87,7 +156,8 @@ def read_laso_split(root, split: str):
             affordance = canonical_affordance(entry["affordance"])
         except ValueError as error:
             raise ValueError(f"{where}: {error}") from None
-        mask = check_scores(np.asarray(entry["mask"]).reshape(-1), len(objects[shape_id]), where)
+        mask = as_float32_array(entry["mask"], f"{where}: mask").reshape(-1)
+        mask = check_scores(mask, len(objects[shape_id]), where)
         annotations.append({"shape_id": shape_id, "object_class": object_class,
                             "affordance": affordance, "mask": mask})
     return annotations, objects

@@ -7,6 +7,7 @@ questions, so its samples reuse a question of the same pair: from a CSV in the d
 there is one, else from :data:`TEMPLATES` below.
 """
 import csv
+import io
 from pathlib import Path
 
 
@@ -205,15 +206,25 @@ def read_question_csv(path) -> dict:
 
     Raises:
         FileNotFoundError: the file is missing.
-        ValueError: missing columns, a wrong number of cells, an empty question, or an unknown
-            object/affordance name; the message names the file and line.
+        ValueError: bytes that are not UTF-8, missing columns, a wrong number of cells, an empty
+            question, or an unknown object/affordance name; the message names the file and line.
+            A UTF-8 byte-order mark (as spreadsheet programs write) is skipped.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"question file not found: {path}")
     wanted = ["Object", "Affordance"] + [f"Question{k}" for k in range(NUM_QUESTIONS)]
     table = {}
-    with open(path, newline="", encoding="utf-8") as handle:
+    with open(path, "rb") as handle:
+        raw = handle.read()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        line = raw[:error.start].count(b"\n") + 1
+        column = error.start - (raw.rfind(b"\n", 0, error.start) + 1) + 1
+        raise ValueError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[error.start]:02x} at column {column}); "
+                         f"save the file as UTF-8") from None
+    with io.StringIO(text, newline="") as handle:
         reader = csv.reader(handle)
         header = next(reader, None)
         if header is None:
