@@ -7,6 +7,8 @@ isolated environment (that would fetch another torch).
 import glob
 import os
 import platform
+import sys
+import sysconfig
 
 from setuptools import find_packages, setup
 
@@ -48,6 +50,42 @@ extension = CppExtension(
     extra_link_args=omp_link,
 )
 
+
+class BuildExt(BuildExtension.with_options(use_ninja=True)):
+    """torch's BuildExtension (ninja) with one object folder for every kind of install.
+
+    A regular ``pip install .`` builds in ``build/temp.<platform>-<python>``, but setuptools' editable
+    install (``pip install -e .``) compiles in a fresh temporary folder every time, so the test
+    command's editable reinstall recompiled every kernel right after README's main command had. Here
+    both put their objects in the regular install's folder: ninja then recompiles only what changed
+    (a source, a header, a flag) and a reinstall costs a link. A lock keeps two concurrent installs
+    of the same tree from running ninja in that folder at once.
+
+    It also hands the compiler flags of this build to ``build_info()`` as the string define
+    ``GEAL_SPLAT_BUILD_FLAGS`` (Python's own compile flags, then the extension's).
+    """
+
+    def finalize_options(self):
+        super().finalize_options()
+        self.build_temp = os.path.join(HERE, "build", f"temp.{sysconfig.get_platform()}-{sys.implementation.cache_tag}")
+
+    def build_extensions(self):
+        for ext in self.extensions:
+            used = [flag for flag in self.compiler.compiler_so[1:] if not flag.startswith("-I")]
+            used += ext.extra_compile_args["cxx"]
+            define = f'-DGEAL_SPLAT_BUILD_FLAGS="{" ".join(used)}"'
+            # one argv entry: torch shell-quotes each flag for ninja, and distutils passes argv as is
+            ext.extra_compile_args["cxx"] = ext.extra_compile_args["cxx"] + [define]
+        os.makedirs(self.build_temp, exist_ok=True)
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no lock
+            return super().build_extensions()
+        with open(os.path.join(self.build_temp, ".build.lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            return super().build_extensions()
+
+
 setup(
     name="geal",
     version="0.1.0",
@@ -55,7 +93,7 @@ setup(
     packages=find_packages(include=["geal_splat", "geal_splat.*", "geal", "geal.*"]),
     package_data={"geal": ["configs/*.yaml"]},
     ext_modules=[extension],
-    cmdclass={"build_ext": BuildExtension.with_options(use_ninja=True)},
+    cmdclass={"build_ext": BuildExt},
     python_requires=">=3.10",
     install_requires=[
         "torch==2.13.0",
