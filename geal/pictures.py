@@ -214,11 +214,76 @@ def draw_depth_views(points: np.ndarray, path, title: Optional[str] = None) -> P
     return view_grid(rgb, render.VIEW_NAMES, path, title=title)
 
 
+# Colour ranges of the metric columns of geal's tables: percentages and fractions on their own scales.
+METRIC_RANGES = {"AUC %": (0.0, 100.0), "aIoU %": (0.0, 100.0), "SIM": (0.0, 1.0), "MAE": (0.0, 1.0)}
+
+
+def metric_column_ranges(column_labels: Sequence[str]):
+    """Per-column colour ranges for a table whose columns are metrics of :data:`METRIC_RANGES` of
+    different scales (AUC % next to SIM), else None (one scale fits the table)."""
+    ranges = [METRIC_RANGES.get(label) for label in column_labels]
+    if any(r is None for r in ranges) or len(set(ranges)) < 2:
+        return None
+    return ranges
+
+
+def table_colors(table: np.ndarray, column_labels: Sequence[str], column_ranges="auto", cmap: str = "viridis",
+                 colorbar_label: Optional[str] = None):
+    """Cell colours of :func:`heatmap`: one colour scale for the table, or one per column range.
+
+    Args:
+        table: float array [R, C] (NaN = blank cell).
+        column_labels: C labels (``"auto"`` ranges are looked up by label in :data:`METRIC_RANGES`).
+        column_ranges: ``"auto"``, ``None`` or a (low, high) pair per column, as in :func:`heatmap`.
+        cmap: matplotlib colour map.
+        colorbar_label: label of the one colour bar of a one-scale table.
+
+    Returns:
+        (rgba [R, C, 4] with blank cells transparent white, each cell's position on its scale
+        [R, C] in [0, 1] (NaN for blanks), [(Normalize, label) per colour bar]).
+    """
+    import matplotlib
+    from matplotlib.colors import Normalize
+
+    table = np.asarray(table, dtype=np.float64)
+    if isinstance(column_ranges, str):
+        if column_ranges != "auto":
+            raise ValueError(f"column_ranges must be 'auto', None or one (low, high) per column, got {column_ranges!r}")
+        column_ranges = metric_column_ranges(column_labels)
+    if column_ranges is not None:
+        column_ranges = [tuple(float(x) for x in r) for r in column_ranges]
+        if len(column_ranges) != table.shape[1] or any(len(r) != 2 or not r[0] < r[1] for r in column_ranges):
+            raise ValueError(f"column_ranges must hold one (low, high) with low < high per column "
+                             f"({table.shape[1]} columns), got {column_ranges}")
+    colour_map = matplotlib.colormaps[cmap]
+    groups = []  # (norm, labels of its columns)
+    if column_ranges is None:
+        finite = table[np.isfinite(table)]
+        lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+        norms = [Normalize(lo, hi if hi > lo else lo + 1)] * table.shape[1]
+        groups.append((norms[0], colorbar_label))
+    else:
+        norms, by_range = [], {}
+        for label, r in zip(column_labels, column_ranges):
+            norms.append(Normalize(*r))
+            by_range.setdefault(r, []).append(label)
+        groups = [(Normalize(*r), ", ".join(labels)) for r, labels in by_range.items()]
+    scaled = np.stack([np.clip((table[:, j] - norms[j].vmin) / (norms[j].vmax - norms[j].vmin), 0, 1)
+                       for j in range(table.shape[1])], axis=1)  # NaN stays NaN
+    rgba = colour_map(np.nan_to_num(scaled, nan=0.0))
+    rgba[~np.isfinite(table)] = (1.0, 1.0, 1.0, 0.0)  # blank cells
+    return rgba, scaled, groups
+
+
 def heatmap(values: np.ndarray, row_labels: Sequence[str], column_labels: Sequence[str], path,
             title: Optional[str] = None, value_format: str = "{:.2f}", cmap: str = "viridis",
-            colorbar_label: Optional[str] = None) -> Path:
+            colorbar_label: Optional[str] = None, column_ranges="auto") -> Path:
     """A labelled heatmap of a table (e.g. a metric per corruption kind x level), values written in
     the cells; NaN or None cells are left blank.
+
+    Columns on different scales (AUC % from 0 to 100 beside SIM and MAE from 0 to 1) get colour
+    scales of their own, one colour bar per range, labelled with its columns; otherwise one colour
+    scale spans the table's values.
 
     Args:
         values: float array [R, C].
@@ -227,30 +292,115 @@ def heatmap(values: np.ndarray, row_labels: Sequence[str], column_labels: Sequen
         title: figure title.
         value_format: format of the numbers in the cells.
         cmap: matplotlib colour map.
-        colorbar_label: label of the colour bar.
+        colorbar_label: label of the colour bar (one-scale tables).
+        column_ranges: ``"auto"`` (per-column ranges when every column label is a metric of
+            :data:`METRIC_RANGES` and their ranges differ), ``None`` (one scale), or a (low, high)
+            pair per column.
+
+    Returns:
+        The path written.
+    """
+    import matplotlib
+
+    plt = _pyplot()
+    table = np.array([[np.nan if v is None else float(v) for v in row] for row in values], dtype=np.float64)
+    if table.ndim != 2 or table.shape != (len(row_labels), len(column_labels)):
+        raise ValueError(f"values must be [{len(row_labels)}, {len(column_labels)}] to match the labels, got {table.shape}")
+    rgba, scaled, groups = table_colors(table, column_labels, column_ranges, cmap, colorbar_label)
+    width = 1.0 + 0.9 * table.shape[1] + 0.9 * (len(groups) - 1)
+    fig, ax = plt.subplots(figsize=(width, 1.0 + 0.45 * table.shape[0]), dpi=100)
+    ax.imshow(rgba, aspect="auto")
+    ax.set_xticks(range(table.shape[1]), labels=list(column_labels))
+    ax.set_yticks(range(table.shape[0]), labels=list(row_labels))
+    for i in range(table.shape[0]):
+        for j in range(table.shape[1]):
+            if np.isfinite(table[i, j]):
+                ax.text(j, i, value_format.format(table[i, j]), ha="center", va="center", fontsize=8,
+                        color="white" if scaled[i, j] < 0.5 else "black")
+    from mpl_toolkits.axes_grid1 import make_axes_locatable
+
+    divider = make_axes_locatable(ax)
+    for index, (norm, label) in enumerate(groups):  # left to right in column order, room for each label
+        bar_axis = divider.append_axes("right", size=0.15, pad=0.15 if index == 0 else 0.75)
+        fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=matplotlib.colormaps[cmap]), cax=bar_axis,
+                     label=label)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def corruption_curves(values: dict, path, levels: Sequence[int] = (1, 2, 3, 4, 5), intervals: Optional[dict] = None,
+                      clean: Optional[float] = None, clean_interval: Optional[Sequence[float]] = None,
+                      counts: Optional[dict] = None, metric_label: str = "aIoU %", title: Optional[str] = None,
+                      value_range: Sequence[float] = (0.0, 100.0)) -> Path:
+    """One small panel per corruption type: the metric against the level, with optional error bars
+    (confidence intervals) and the clean score as a dashed reference line (its interval as a band).
+
+    Args:
+        values: corruption type -> one value per level (None: not evaluated).
+        path: destination PNG.
+        levels: the levels on the x axis.
+        intervals: corruption type -> one (low, high) per level (None entries allowed), or None.
+        clean: the metric on the uncorrupted set, or None.
+        clean_interval: (low, high) of the clean metric, or None.
+        counts: corruption type -> samples per level (shown in the panel title as their minimum), or None.
+        metric_label: y-axis label.
+        title: figure title.
+        value_range: y-axis limits.
 
     Returns:
         The path written.
     """
     plt = _pyplot()
-    table = np.array([[np.nan if v is None else float(v) for v in row] for row in values], dtype=np.float64)
-    if table.ndim != 2 or table.shape != (len(row_labels), len(column_labels)):
-        raise ValueError(f"values must be [{len(row_labels)}, {len(column_labels)}] to match the labels, got {table.shape}")
-    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * table.shape[1], 1.0 + 0.45 * table.shape[0]), dpi=100)
-    masked = np.ma.masked_invalid(table)
-    image = ax.imshow(masked, cmap=cmap, aspect="auto")
-    ax.set_xticks(range(table.shape[1]), labels=list(column_labels))
-    ax.set_yticks(range(table.shape[0]), labels=list(row_labels))
-    finite = table[np.isfinite(table)]
-    middle = (finite.min() + finite.max()) / 2 if finite.size else 0
-    for i in range(table.shape[0]):
-        for j in range(table.shape[1]):
-            if np.isfinite(table[i, j]):
-                ax.text(j, i, value_format.format(table[i, j]), ha="center", va="center", fontsize=8,
-                        color="white" if table[i, j] < middle else "black")
-    fig.colorbar(image, ax=ax, label=colorbar_label)
+    kinds = list(values)
+    if not kinds:
+        raise ValueError("values: expected at least one corruption type")
+    levels = list(levels)
+    for kind in kinds:
+        if len(values[kind]) != len(levels):
+            raise ValueError(f"values[{kind!r}] has {len(values[kind])} entries, expected one per level ({len(levels)})")
+        if intervals is not None and len(intervals.get(kind, ())) != len(levels):
+            raise ValueError(f"intervals[{kind!r}]: expected one (low, high) per level ({len(levels)})")
+    columns = min(4, len(kinds) + (1 if clean is not None else 0))
+    rows = int(np.ceil((len(kinds) + (1 if clean is not None and len(kinds) % columns == 0 else 0)) / columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(2.7 * columns, 2.3 * rows + 0.5), dpi=100, squeeze=False,
+                             sharey=True)
+    for index, ax in enumerate(axes.flat):
+        if index >= len(kinds):
+            ax.axis("off")
+            continue
+        kind = kinds[index]
+        y = np.array([np.nan if v is None else float(v) for v in values[kind]])
+        if clean_interval is not None:
+            ax.axhspan(float(clean_interval[0]), float(clean_interval[1]), color="0.85", zorder=0,
+                       label="clean interval")
+        if clean is not None:
+            ax.axhline(float(clean), color="0.3", ls="--", lw=1, label="clean", zorder=1)
+        if intervals is not None:
+            bounds = np.array([(np.nan, np.nan) if b is None else (float(b[0]), float(b[1]))
+                               for b in intervals[kind]])
+            error = np.stack([y - bounds[:, 0], bounds[:, 1] - y])
+            ax.errorbar(levels, y, yerr=np.where(np.isfinite(error), np.abs(error), 0), fmt="o-", capsize=3,
+                        color="C0", label="corrupted", zorder=2)
+        else:
+            ax.plot(levels, y, "o-", color="C0", label="corrupted", zorder=2)
+        name = kind if counts is None or kind not in counts else f"{kind} (n ≥ {min(counts[kind])})"
+        ax.set_title(name, fontsize=9)
+        ax.set_xticks(levels)
+        ax.set_ylim(*value_range)
+        ax.grid(alpha=0.3)
+        if index % columns == 0:
+            ax.set_ylabel(metric_label)
+        if index >= len(kinds) - columns:
+            ax.set_xlabel("level")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if len(kinds) < axes.size:  # the first empty panel holds the legend
+        axes.flat[len(kinds)].legend(handles, labels, loc="center", fontsize=9, frameon=False)
+    else:
+        fig.legend(handles, labels, loc="lower right", fontsize=8, frameon=False)
     if title:
-        ax.set_title(title)
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
 

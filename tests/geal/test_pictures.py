@@ -86,6 +86,52 @@ def test_heatmap(tmp_path):
         pictures.heatmap(values, ["a", "b"], ["x", "y", "z"], tmp_path / "h.jpg")
 
 
+def test_metric_tables_colour_each_scale_on_its_own(tmp_path):
+    # AUC % (0-100) beside SIM / MAE (0-1): one shared scale rendered SIM and MAE uniformly dark.
+    columns = ["AUC %", "aIoU %", "SIM", "MAE"]
+    assert pictures.metric_column_ranges(columns) == [(0, 100), (0, 100), (0, 1), (0, 1)]
+    assert pictures.metric_column_ranges(["L1", "L2"]) is None
+    assert pictures.metric_column_ranges(["SIM", "MAE"]) is None  # one range: one scale
+    rows = [[90.0, 50.0, 0.9, 0.1], [10.0, 5.0, 0.1, 0.9]]
+    image = read_png(pictures.heatmap(rows, ["high", "low"], columns, tmp_path / "m.png"))
+    single = read_png(pictures.heatmap(rows, ["high", "low"], columns, tmp_path / "s.png", column_ranges=None))
+    assert image.shape[1] > single.shape[1]  # room for the second colour bar
+    own, scaled, bars = pictures.table_colors(np.array(rows), columns)
+    np.testing.assert_allclose(scaled, [[0.9, 0.5, 0.9, 0.1], [0.1, 0.05, 0.1, 0.9]])
+    np.testing.assert_allclose(own[0, 2], own[0, 0])  # SIM 0.9 looks like AUC 90 %
+    assert [label for _, label in bars] == ["AUC %, aIoU %", "SIM, MAE"]
+    shared, scaled, bars = pictures.table_colors(np.array(rows), columns, column_ranges=None, colorbar_label="value")
+    assert scaled[0, 2] < 0.01 and scaled[1, 3] < 0.01  # on one 0.1..90 scale SIM and MAE all sit at the bottom
+    assert [label for _, label in bars] == ["value"]
+    blank, _, _ = pictures.table_colors(np.array([[np.nan, 0.5, 1.0, 2.0]]), ["L1", "L2", "L3", "L4"])
+    assert blank[0, 0, 3] == 0 and blank[0, 1, 3] == 1
+    with pytest.raises(ValueError, match="column_ranges"):
+        pictures.heatmap(rows, ["a", "b"], columns, tmp_path / "bad.png", column_ranges=[(0, 1)])
+    with pytest.raises(ValueError, match="column_ranges"):
+        pictures.heatmap(rows, ["a", "b"], columns, tmp_path / "bad.png", column_ranges="per column")
+
+
+def test_corruption_curves_with_intervals_and_clean_reference(tmp_path):
+    kinds = ["scale", "jitter", "rotate"]
+    values = {k: [20.0, 18.0, None, 15.0, 12.0] for k in kinds}
+    intervals = {k: [(15.0, 25.0), (14.0, 22.0), None, (10.0, 20.0), (8.0, 16.0)] for k in kinds}
+    out = pictures.corruption_curves(values, tmp_path / "c.png", intervals=intervals, clean=30.0,
+                                     clean_interval=(26.0, 34.0), counts={k: [64] * 5 for k in kinds},
+                                     title="aIoU under corruption")
+    image = read_png(out)
+    assert image.shape[0] > 100 and image.shape[1] > 400
+    plain = read_png(pictures.corruption_curves(values, tmp_path / "p.png"))
+    # the clean band (light grey) is drawn only when given
+    grey = lambda img: (np.abs(img[..., :3] - 0.85).max(axis=2) < 0.02).sum()
+    assert grey(image) > 10 * max(grey(plain), 1)
+    with pytest.raises(ValueError, match=r"values\['scale'\] has 2 entries"):
+        pictures.corruption_curves({"scale": [1.0, 2.0]}, tmp_path / "x.png")
+    with pytest.raises(ValueError, match=r"intervals\['scale'\]"):
+        pictures.corruption_curves({"scale": [1.0] * 5}, tmp_path / "x.png", intervals={"scale": [(0, 2)]})
+    with pytest.raises(ValueError, match="at least one"):
+        pictures.corruption_curves({}, tmp_path / "x.png")
+
+
 # ---------------------------------------------------------------------------------------------
 # `geal render`
 
