@@ -10,6 +10,8 @@ object-affordance pairs of SPEC §5 removed from training and validation): "seen
 of the pairs that were trained on, "unseen" the test samples of the held-out pairs.
 """
 
+DEFAULT_OUT = "runs/quickstart"
+
 DESCRIPTION = """\
 Run GEAL end to end on generated data: generate geal-synth, train stage 1 and stage 2 (quickstart
 configuration), evaluate seen / unseen / the corruption suite, and write a report folder
@@ -23,7 +25,9 @@ def add_parser(subparsers):
 
     parser = subparsers.add_parser("quickstart", help="generate data, train both stages, evaluate, write a report",
                                    description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="quickstart", help="report / run folder (default: %(default)s)")
+    # Not "quickstart": a folder named like a shipped configuration in the working directory used to
+    # hide that configuration from --config (geal.config.load now resolves names first).
+    parser.add_argument("--out", default=DEFAULT_OUT, help="report / run folder (default: %(default)s)")
     parser.add_argument("--objects", type=int, default=None,
                         help="geal-synth objects to generate (default: the quickstart config's data.synth_objects)")
     parser.add_argument("--seed", type=int, default=0, help="seed of data generation and training (default: 0)")
@@ -164,7 +168,7 @@ def plot_heatmaps(model, samples: list, path: str) -> str:
             ax = axes[row, col]
             # y-up clouds (SPEC §3): x-y is the front view, z-y the side view
             order = np.argsort(xyz[:, 2 if a == 0 else 0])
-            ax.scatter(xyz[order, a], xyz[order, b], c=values[order], cmap="viridis", vmin=0, vmax=1, s=3)
+            drawn = ax.scatter(xyz[order, a], xyz[order, b], c=values[order], cmap="viridis", vmin=0, vmax=1, s=3)
             ax.set_aspect("equal")
             ax.set_xticks([])
             ax.set_yticks([])
@@ -173,10 +177,18 @@ def plot_heatmaps(model, samples: list, path: str) -> str:
 
         question = "\n".join(textwrap.wrap(f"\u201c{sample['question']}\u201d", 32))
         axes[row, 0].set_ylabel(f"{title}\n{question}", fontsize=8)
-    figure.tight_layout()
+    figure.tight_layout(rect=(0, 0, 0.92, 1))
+    # one scale for every panel (ground truth and prediction alike, vmin 0, vmax 1)
+    bar_axis = figure.add_axes([0.935, 0.2, 0.015, 0.6])
+    figure.colorbar(drawn, cax=bar_axis, label="affordance score (0 to 1)")
     _save_figure(figure, path)
     plt.close(figure)
     return path
+
+
+def _count(number: int, noun: str) -> str:
+    """``1 CPU thread``, ``2 CPU threads``."""
+    return f"{number} {noun}{'' if number == 1 else 's'}"
 
 
 def overall_row(name: str, entry: dict, count=None) -> str:
@@ -319,7 +331,7 @@ def run(args) -> int:
     lines = [
         "# GEAL quickstart report", "",
         f"geal-synth with {objects} objects (seed {args.seed}); quickstart configuration "
-        f"(`config.yaml`); {torch.get_num_threads()} CPU threads on {platform.machine()} "
+        f"(`config.yaml`); {_count(torch.get_num_threads(), 'CPU thread')} on {platform.machine()} "
         f"({platform.processor() or platform.system()}). Total wall time **{timings['total'] / 60:.1f} min** "
         f"(CPU time {timings['cpu time of this process'] / 60:.1f} min; load average at the end "
         f"{os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan'):.1f}).", "",
