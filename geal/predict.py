@@ -203,3 +203,89 @@ def predict_points(model, points, question: str, object_class: str | None = None
     scores = predict_batch(model, batch, [question], [prompt_class], mode)[0].cpu().numpy()
     return Prediction(scores=spread_scores(normalized, indices, scores), normalized_points=normalized,
                       question=question, object_class=object_class, mode=mode)
+
+
+# --------------------------------------------------------------------------------------------------
+# which way is up
+
+UP_CHOICES = ("auto", "y", "z")
+# Up axis a format's files use by convention: glTF says +Y up; STL comes from CAD and 3D printing,
+# where +Z is up (the build direction). The other formats have no convention; PIAD and LASO are y-up.
+FORMAT_UP = {".glb": "y", ".gltf": "y", ".stl": "z"}
+SUPPORT_SLAB = 0.02  # the lowest 2% of the object's extent along a candidate up axis
+SUPPORT_MIN = 0.3  # a support base covers at least 30% of the object's footprint...
+SUPPORT_RATIO = 1.4  # ...and 1.4 times what the other axis' bottom covers
+
+
+def support_score(points: np.ndarray, axis: int) -> float:
+    """How well the object could stand on its lowest ``axis`` (1 = y, 2 = z): the area of the convex
+    hull of the points in the lowest ``SUPPORT_SLAB`` of the extent, over the area of the object's
+    bounding box, both seen along ``axis``.
+
+    A base the object stands on covers most of its footprint (a bottle's disk: pi/4 of its bounding
+    square; a chair's four feet: the rectangle between them); a curved side lying on the ground
+    touches it along a thin strip (the same bottle on its side: about 0.2).
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    points = np.asarray(points, dtype=np.float64)
+    values = points[:, axis]
+    low, high = float(values.min()), float(values.max())
+    plane = [i for i in range(3) if i != axis]
+    flat = points[:, plane]
+    box = float(np.prod(flat.max(axis=0) - flat.min(axis=0)))
+    if high <= low or box <= 0:
+        return 0.0
+    base = flat[values <= low + SUPPORT_SLAB * (high - low)]
+    if len(base) < 3:
+        return 0.0
+    try:
+        return float(ConvexHull(base).volume) / box  # a 2D hull's "volume" is its area
+    except QhullError:  # collinear: a line, no area
+        return 0.0
+
+
+def detect_up_axis(points: np.ndarray, suffix: str = "") -> tuple:
+    """The likely up axis of an object file, ``"y"`` or ``"z"``, and why.
+
+    The rule: start from the format's convention (glTF/GLB: y; STL: z; every other format: y, the
+    PIAD / LASO convention), then look for the base the object stands on (:func:`support_score`).
+    When the bottom of one axis covers at least 30% of the object's footprint and 1.4 times what the
+    other axis' bottom covers, that axis is up, whatever the format says. Otherwise (a box, a
+    sphere, a capsule: no axis stands out) the convention stands.
+
+    Args:
+        points: float array [N, 3], surface samples (or a cloud) in the file's coordinates.
+        suffix: the file's suffix (``".stl"``), for the format's convention.
+
+    Returns:
+        (axis, reason): the axis and a sentence for the user.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points: expected shape [N, 3] with N > 0, got {list(points.shape)}")
+    suffix = suffix.lower()
+    prior = FORMAT_UP.get(suffix, "y")
+    convention = (f"{suffix} files are {prior}-up by convention" if suffix in FORMAT_UP
+                  else f"{suffix or 'this'} files have no up convention; y-up as in PIAD / LASO")
+    share = {"y": support_score(points, 1), "z": support_score(points, 2)}
+    for axis, other in (("y", "z"), ("z", "y")):
+        if share[axis] >= SUPPORT_MIN and share[axis] >= SUPPORT_RATIO * share[other]:
+            if axis == prior:
+                return axis, f"{convention}, and it stands on a base at its lowest {axis}"
+            return axis, (f"it stands on a base at its lowest {axis} (covering {100 * share[axis]:.0f}% of its "
+                          f"footprint vs {100 * share[other]:.0f}% at its lowest {other}), although {convention}")
+    return prior, f"{convention} (no clear base to stand on at the lowest y or z)"
+
+
+def to_y_up(points: np.ndarray, up: str) -> np.ndarray:
+    """Points turned so that ``up`` (``"y"`` or ``"z"``) becomes +y, the orientation GEAL is trained on.
+
+    z-up: (x, y, z) -> (x, z, -y), a -90 degree turn about x (right-handed, no mirror).
+    """
+    if up not in ("y", "z"):
+        raise ValueError(f"--up: expected y or z, got {up!r}")
+    points = np.asarray(points)
+    if up == "y":
+        return points
+    return np.stack([points[:, 0], points[:, 2], -points[:, 1]], axis=1)

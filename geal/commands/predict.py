@@ -9,7 +9,14 @@ PIAD point files). The 3D branch answers (the model's inference path), so any ob
 --object-class only fills the 2D branch's prompt with --mode 2d.
 
 Writes into --out: <stem>_scores.npy (one score per point), <stem>_scores.ply (the points coloured
-by score) and <stem>_views.png (the 12 rendered views coloured by score)."""
+by score) and <stem>_views.png (the 12 rendered views coloured by score).
+
+Orientation: the model was trained on y-up objects. With --up auto (default) the up axis is the
+format's convention (glTF/GLB: y; STL: z, as CAD and 3D-printing tools write it; others: y, as PIAD
+and LASO), unless the object clearly stands on a base at its lowest y or z (the points in the bottom
+2% of its extent span at least 30% of its footprint, and 1.4 times what the other axis' bottom
+spans): then that axis is up. A box, a sphere or a capsule shows no such base and keeps the
+convention. The choice is printed; --up y or --up z overrides it."""
 
 
 def add_parser(subparsers):
@@ -28,9 +35,12 @@ def add_parser(subparsers):
                         help="3d: the 3D branch (inference, default); 2d: the 2D branch mapped back to the points")
     parser.add_argument("--samples", type=int, default=2048, metavar="N",
                         help="surface points sampled from a mesh (default 2048)")
-    parser.add_argument("--up", choices=("y", "z"), default="y",
-                        help="the file's up axis: y (PIAD / LASO, default) or z (many CAD and GLB exports); "
-                             "z-up objects are turned y-up, the orientation the model was trained on")
+    parser.add_argument("--up", choices=("auto", "y", "z"), default="auto",
+                        help="the file's up axis; z-up objects are turned y-up, the orientation the model was "
+                             "trained on. auto (default): the format's convention (glTF/GLB y, STL z, others y "
+                             "as PIAD / LASO), overridden by a clear flat base at the lowest y or z; the choice "
+                             "is printed. Give y or z when it guesses wrong (the views PNG shows the object on "
+                             "its side)")
     parser.add_argument("--seed", type=int, default=0, help="seed of mesh sampling and down-sampling (default 0)")
     parser.add_argument("--no-png", action="store_true", help="skip rendering the 12-view PNG")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
@@ -44,16 +54,20 @@ def run(args) -> int:
     import numpy as np
 
     from geal.pointcloud_io import load_object, write_scores
-    from geal.predict import check_mode, check_question, load_model, predict_points
+    from geal.predict import check_mode, check_question, detect_up_axis, load_model, predict_points, to_y_up
 
     question = check_question(args.question)  # fail fast, before loading anything heavy
     if args.samples < 64:
         raise ValueError(f"--samples: expected at least 64 surface points, got {args.samples}")
     obj = load_object(args.points, num_samples=args.samples, seed=args.seed)
-    if args.up == "z":
-        # (x, y, z) -> (x, z, -y): a -90 degree turn about x puts the file's z axis up (y).
-        obj.points = np.stack([obj.points[:, 0], obj.points[:, 2], -obj.points[:, 1]], axis=1)
-        obj.notices.append("turned the object from z-up to y-up (--up z); the .ply keeps the y-up coordinates")
+    up = args.up
+    if up == "auto":
+        up, reason = detect_up_axis(obj.points, os.path.splitext(args.points)[1])
+        obj.notices.append(f"taking {up} as up: {reason}; --up {'y' if up == 'z' else 'z'} if that is wrong")
+    if up == "z":
+        obj.points = to_y_up(obj.points, "z")
+        obj.notices.append(f"turned the object from z-up to y-up (--up {args.up}); the .ply keeps the y-up "
+                           f"coordinates")
     loaded = load_model(args.checkpoint)
     notices = list(obj.notices) + check_mode(loaded, args.mode)
     object_class = args.object_class or obj.object_class

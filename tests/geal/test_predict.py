@@ -274,3 +274,90 @@ def test_predict_downsamples_a_huge_cloud_with_a_notice(tmp_path, checkpoint, ca
     assert np.load(out / "huge_scores.npy").shape == (MAX_POINTS,)
     kept = np.load(out / "huge_kept_indices.npy")
     assert kept.shape == (MAX_POINTS,) and np.all(np.diff(kept) > 0)
+
+
+# --------------------------------------------------------------------------------------------------
+# which way is up
+
+
+def _chair_z_up():
+    """Four legs, a seat and a back panel at -y, standing on z = 0."""
+    parts = []
+    for x in (-0.4, 0.4):
+        for y in (-0.4, 0.4):
+            leg = trimesh.creation.box(extents=(0.06, 0.06, 0.5))
+            leg.apply_translation((x, y, 0.25))
+            parts.append(leg)
+    seat = trimesh.creation.box(extents=(0.9, 0.9, 0.06))
+    seat.apply_translation((0, 0, 0.53))
+    back = trimesh.creation.box(extents=(0.9, 0.06, 0.7))
+    back.apply_translation((0, -0.42, 0.9))
+    return trimesh.util.concatenate(parts + [seat, back])
+
+
+Z_TO_Y_UP = trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0])
+
+
+@pytest.mark.parametrize("name, make", [("mug", _mug_like_mesh), ("chair", _chair_z_up),
+                                        ("cone", lambda: trimesh.creation.cone(0.5, 1.0))])
+@pytest.mark.parametrize("fmt", ("stl", "glb", "obj"))
+def test_up_axis_of_standing_objects_is_found_in_any_format(tmp_path, name, make, fmt):
+    from geal.predict import detect_up_axis
+
+    mesh = make()  # trimesh's primitives are z-up
+    path = tmp_path / f"{name}_z.{fmt}"
+    mesh.export(path)
+    axis, reason = detect_up_axis(load_object(path).points, f".{fmt}")
+    assert axis == "z", reason  # the chair's feet span its footprint, its back panel less of its side
+    mesh.apply_transform(Z_TO_Y_UP)  # the same object y-up
+    path = tmp_path / f"{name}_y.{fmt}"
+    mesh.export(path)
+    assert detect_up_axis(load_object(path).points, f".{fmt}")[0] == "y"
+
+
+def test_without_a_base_the_format_convention_decides():
+    from geal.predict import detect_up_axis, support_score
+
+    for mesh in (trimesh.creation.box(extents=(1.0, 2.0, 3.0)), trimesh.creation.icosphere(),
+                 trimesh.creation.capsule(height=1.0, radius=0.3)):
+        points = np.asarray(trimesh.sample.sample_surface(mesh, 2048)[0])
+        assert detect_up_axis(points, ".stl")[0] == "z"
+        assert detect_up_axis(points, ".glb")[0] == "y"
+        assert detect_up_axis(points, ".npy")[0] == "y"
+    # a bottle on its side touches the ground along a strip, standing it covers its footprint
+    bottle = trimesh.creation.cylinder(radius=0.3, height=1.2, sections=32)
+    points = np.asarray(trimesh.sample.sample_surface(bottle, 4096)[0])
+    assert support_score(points, 2) > 0.7 and support_score(points, 1) < 0.3
+    with pytest.raises(ValueError, match="points: expected shape"):
+        detect_up_axis(np.zeros((4, 2)))
+
+
+def test_to_y_up_turns_z_up_without_mirroring():
+    from geal.predict import to_y_up
+
+    points = np.array([[1.0, 2.0, 3.0], [0.0, 0.0, 1.0]])
+    turned = to_y_up(points, "z")
+    np.testing.assert_array_equal(turned, [[1.0, 3.0, -2.0], [0.0, 1.0, 0.0]])  # old +z is +y
+    assert np.linalg.det(np.array([to_y_up(np.eye(3), "z")])[0]) == pytest.approx(1.0)  # a rotation
+    assert to_y_up(points, "y") is points
+    with pytest.raises(ValueError, match="--up: expected y or z"):
+        to_y_up(points, "x")
+
+
+def test_predict_cli_finds_a_z_up_stl_and_says_so(tmp_path, checkpoint, capsys):
+    path = tmp_path / "bottle.stl"
+    trimesh.creation.cylinder(radius=0.3, height=1.2, sections=32).export(path)
+    out = tmp_path / "out"
+    code = main(["predict", "--checkpoint", str(checkpoint), "--points", str(path), "--no-png",
+                 "--question", "Where would you grasp this bottle?", "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "taking z as up" in printed and "--up y if that is wrong" in printed
+    extent = np.ptp(np.asarray(trimesh.load(out / "bottle_scores.ply").vertices), axis=0)
+    assert extent[1] == pytest.approx(1.2, abs=0.02)  # the bottle's axis is y now
+    # --up y keeps the file's axes (and says nothing about turning it)
+    assert main(["predict", "--checkpoint", str(checkpoint), "--points", str(path), "--no-png", "--up", "y",
+                 "--question", "Where would you grasp this bottle?", "--out", str(out)]) == 0
+    assert "turned" not in capsys.readouterr().out
+    extent = np.ptp(np.asarray(trimesh.load(out / "bottle_scores.ply").vertices), axis=0)
+    assert extent[2] == pytest.approx(1.2, abs=0.02)
