@@ -65,10 +65,23 @@ def run(args) -> int:
             raise ValueError(f"--epochs: expected an integer >= 1, got {args.epochs}")
         name = f"stage{args.stage}"
         setattr(run_config, name, dataclasses.replace(run_config.stage(args.stage), epochs=args.epochs))
-    result = train_stage(run_config, args.stage, args.out, data_root=args.data, resume=args.resume,
-                         init=args.init, progress=not args.no_progress, cache_dir=args.cache,
-                         overwrite=args.overwrite)
     import os
+
+    # A run that fails before it writes anything (no dataset there, a bad --init) must not leave
+    # empty OUT/ and OUT/stage<N>/ folders behind that look like a started run.
+    created = [folder for folder in (os.path.join(args.out, f"stage{args.stage}"), args.out)
+               if not os.path.exists(folder)]
+    try:
+        result = train_stage(run_config, args.stage, args.out, data_root=args.data, resume=args.resume,
+                             init=args.init, progress=not args.no_progress, cache_dir=args.cache,
+                             overwrite=args.overwrite)
+    except BaseException:
+        for folder in created:  # deepest first; only folders this run made and left empty
+            try:
+                os.rmdir(folder)
+            except OSError:
+                pass
+        raise
 
     if int(os.environ.get("RANK", "0")) == 0:
         best = "—" if result.best_metric is None else f"{100 * result.best_metric:.1f}%"

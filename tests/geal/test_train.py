@@ -118,7 +118,11 @@ def test_stage2_trains_the_3d_branch_and_cam_upsampler_from_stage1(stage1_run, t
     result = train_stage(config, 2, str(out), data_root=str(tiny_data), progress=False, log=quiet)
     assert result.history[0]["train_consistency_loss"] > 0  # CAM's MSE is part of the loss
     assert result.history[0]["train_loss"] > result.history[0]["train_affordance_loss"]
-    before, after = load_checkpoint(stage1.best_path)["model"], load_checkpoint(result.last_path)["model"]
+    before, after = load_checkpoint(stage1.best_path), load_checkpoint(result.last_path)
+    # the frozen wheel weights are not stored, only their hashes, which must not have moved
+    assert set(before["external"]) == {"backbone.", "text_encoder.transformer."}
+    assert before["external"] == after["external"]
+    before, after = before["model"], after["model"]
     changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert any(k.startswith("pointnet.") for k in changed), "the 3D branch trains in stage 2"
     assert any(k.startswith("cam.upsampler.") for k in changed), "the CAM up-sampler trains in stage 2"
@@ -185,3 +189,17 @@ def test_cli_train_help_and_errors(capsys, tmp_path):
         assert option in text
     assert cli.main(["train", "--stage", "1", "--config", str(tmp_path / "absent.yaml")]) == 2
     assert "--config: no such file" in capsys.readouterr().err
+
+
+def test_cli_train_on_an_empty_folder_leaves_no_empty_run_folder(capsys, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    out = tmp_path / "run"
+    assert cli.main(["train", "--stage", "1", "--config", "quickstart", "--data", str(empty), "--out", str(out)]) == 2
+    assert "holds neither LASO files" in capsys.readouterr().err
+    assert not out.exists()
+    # a folder that was there before stays, with whatever it held
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert cli.main(["train", "--stage", "1", "--config", "quickstart", "--data", str(empty), "--out", str(out)]) == 2
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
