@@ -27,7 +27,10 @@ def add_parser(subparsers):
                               description="Print samples and objects per split and setting, and "
                                           "samples per object class and affordance.")
     info.add_argument("dir", help="dataset folder (LASO or PIAD format, real or geal-synth)")
-    info.add_argument("--setting", choices=("seen", "unseen", "both"), default="both")
+    info.add_argument("--setting", choices=("seen", "unseen", "both"), default="both",
+                      help="split definition to count: seen (all samples of each split), unseen (the "
+                           "held-out object-affordance pairs of LASO, or classes of PIAD, kept out of train "
+                           "and val; test holds only them) or both (default)")
     info.set_defaults(func=run)
 
     preview = actions.add_parser("preview", help="draw samples of a dataset, coloured by their labels, to a PNG",
@@ -35,11 +38,15 @@ def add_parser(subparsers):
                                              "points coloured by the ground-truth score, with the question.")
     preview.add_argument("dir", help="dataset folder (LASO or PIAD format)")
     preview.add_argument("--out", required=True, help="PNG file to write")
-    preview.add_argument("--split", choices=("train", "val", "test"), default="test")
-    preview.add_argument("--setting", choices=("seen", "unseen"), default="seen")
+    preview.add_argument("--split", choices=("train", "val", "test"), default="test",
+                         help="split to draw from (default test)")
+    preview.add_argument("--setting", choices=("seen", "unseen"), default="seen",
+                         help="split definition: seen (default) or unseen (held-out pairs)")
     preview.add_argument("--count", type=int, default=12, help="number of panels (default 12)")
     preview.add_argument("--seed", type=int, default=0, help="which samples to draw")
     preview.set_defaults(func=run)
+    for action in (synth, info, preview):
+        action.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     parser.set_defaults(func=run)
     return parser
 

@@ -51,3 +51,37 @@ def test_installed_console_script_runs_a_subcommand_help():
     result = subprocess.run([executable, "predict", "--help"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "--question" in result.stdout
+
+
+def _leaf_parsers(parser, name="geal"):
+    """(name, parser) of every command that runs something: subcommands and their actions."""
+    import argparse
+
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        return [(name, parser)]
+    found = []
+    for sub in subs:
+        for child_name, child in sub.choices.items():
+            found += _leaf_parsers(child, f"{name} {child_name}")
+    return found
+
+
+def test_every_option_of_every_command_has_help_text_and_debug_exists():
+    leaves = _leaf_parsers(build_parser())
+    assert {"geal data info", "geal data synth", "geal data preview", "geal predict"} <= {n for n, _ in leaves}
+    for name, parser in leaves:
+        options = {s for a in parser._actions for s in a.option_strings}
+        assert "--debug" in options, f"`{name}` has no --debug"
+        for action in parser._actions:
+            if action.option_strings and action.dest != "help":
+                assert action.help, f"`{name} {action.option_strings[0]}` has no help text"
+
+
+def test_data_debug_shows_the_traceback(tmp_path, capsys):
+    from geal import cli
+
+    assert cli.main(["data", "info", str(tmp_path)]) == 2
+    assert "error:" in capsys.readouterr().err
+    with pytest.raises((FileNotFoundError, ValueError)):
+        cli.main(["data", "info", str(tmp_path), "--debug"])
