@@ -95,7 +95,8 @@ def load_object(path, num_samples: int = MESH_SAMPLES, seed: int = 0, max_points
     bad_rows = ~np.isfinite(points).all(axis=1)
     if bad_rows.any():
         raise ValueError(f"--points: {path} has {int(bad_rows.sum())} point(s) with NaN or infinite "
-                         f"coordinates (first at row {int(np.argmax(bad_rows))}); remove them and retry")
+                         f"coordinates (first at row {int(np.argmax(bad_rows)) + 1}, counting from 1); remove "
+                         f"them and retry")
     points = points.astype(np.float32)
     if len(points) < min_points:
         raise ValueError(f"--points: {path} has {len(points)} points; at least {min_points} are needed")
@@ -144,12 +145,13 @@ def _read_text(path):
     """
     try:
         with open(path, encoding="utf-8") as handle:
-            rows = [line.replace(",", " ").split() for line in handle]
+            numbered = [(number, line.replace(",", " ").split()) for number, line in enumerate(handle, 1)]
     except UnicodeDecodeError:
         raise ValueError(f"--points: {path} is not a text file (use .npy or .ply for binary clouds)") from None
     except OSError as error:
         raise ValueError(f"--points: cannot read {path} ({error.strerror or error})") from None
-    rows = [row for row in rows if row and not row[0].startswith("#")]
+    numbered = [(number, row) for number, row in numbered if row and not row[0].startswith("#")]
+    lines, rows = [number for number, _ in numbered], [row for _, row in numbered]  # 1-based line numbers
     if not rows:
         raise ValueError(f"--points: {path} has no data rows")
 
@@ -162,7 +164,7 @@ def _read_text(path):
 
     # A header row (e.g. "x y z") is skipped when the rest is numeric.
     if not any(is_number(t) for t in rows[0]) and len(rows) > 1:
-        rows = rows[1:]
+        rows, lines = rows[1:], lines[1:]
     first = rows[0]
     # The first numeric column starts the coordinates: 0 for plain xyz, 2 for PIAD rows.
     start = next((i for i, token in enumerate(first) if is_number(token)), None)
@@ -174,8 +176,12 @@ def _read_text(path):
     except (ValueError, IndexError):
         bad = next(i for i, row in enumerate(rows)
                    if len(row) < start + 3 or not all(is_number(v) for v in row[start:start + 3]))
-        raise ValueError(f"--points: row {bad + 1} of {path} has no numeric x y z in columns "
+        raise ValueError(f"--points: line {lines[bad]} of {path} has no numeric x y z in columns "
                          f"{start + 1}-{start + 3}") from None
+    bad_rows = ~np.isfinite(points).all(axis=1)
+    if bad_rows.any():
+        raise ValueError(f"--points: {path} has {int(bad_rows.sum())} point(s) with NaN or infinite "
+                         f"coordinates (first on line {lines[int(np.argmax(bad_rows))]}); remove them and retry")
     return points, object_class
 
 

@@ -361,3 +361,22 @@ def test_predict_cli_finds_a_z_up_stl_and_says_so(tmp_path, checkpoint, capsys):
     assert "turned" not in capsys.readouterr().out
     extent = np.ptp(np.asarray(trimesh.load(out / "bottle_scores.ply").vertices), axis=0)
     assert extent[2] == pytest.approx(1.2, abs=0.02)
+
+
+def test_nan_and_bad_rows_are_reported_by_their_line_number(tmp_path):
+    text = tmp_path / "cloud.txt"
+    rows = ["# exported by hand", "x y z"] + [f"{i * 0.01} {i * 0.02} {i * 0.03}" for i in range(80)]
+    rows[5] = "0.1 nan 0.2"  # the file's line 6
+    text.write_text("\n".join(rows) + "\n")
+    with pytest.raises(ValueError, match=r"1 point\(s\) with NaN or infinite coordinates \(first on line 6\)"):
+        load_object(text)
+    rows[5] = "0.1 oops 0.2"
+    text.write_text("\n".join(rows) + "\n")
+    with pytest.raises(ValueError, match="line 6 of .* has no numeric x y z"):
+        load_object(text)
+    cloud = np.zeros((80, 3))
+    cloud[:, 0] = np.arange(80)
+    cloud[1, 2] = np.inf  # the second row
+    np.save(tmp_path / "cloud.npy", cloud)
+    with pytest.raises(ValueError, match=r"first at row 2, counting from 1"):
+        load_object(tmp_path / "cloud.npy")
