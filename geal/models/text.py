@@ -47,6 +47,11 @@ class TextEncoder(nn.Module):
 
     When `finetune` is False the transformer is frozen, kept in eval mode, and its token features
     are cached per string (prompts repeat across epochs and views), so only the projection trains.
+    The frozen transformer then runs on one string at a time: a string's features are a function of
+    that string alone, bit for bit, never of the strings it happened to be batched with (batched
+    matrix products of another shape round differently, by about 1e-6). So a run that resumes in a
+    fresh process, whose cache fills in another order, computes exactly what an uninterrupted run
+    computed.
     """
 
     def __init__(self, name: str = "minilm", out_dim: int = 512, max_tokens: int = 40,
@@ -88,6 +93,13 @@ class TextEncoder(nn.Module):
         hidden = self.transformer(**tok).last_hidden_state  # [B, L, H], L <= max_tokens
         return hidden, tok["attention_mask"].bool()
 
+    def string_features(self, text: str) -> Tensor:
+        """The frozen transformer's features of one string's valid tokens, [L, H] on the CPU, computed
+        on that string alone (no padding, no neighbours)."""
+        with torch.no_grad():
+            hidden, mask = self._run_transformer([text])
+        return hidden[0, : int(mask[0].sum())].detach().cpu()
+
     def encode_hidden(self, texts: Sequence[str]) -> tuple[Tensor, Tensor]:
         """Transformer token features padded to max_tokens.
 
@@ -104,15 +116,13 @@ class TextEncoder(nn.Module):
                 hidden = torch.cat([hidden, hidden.new_zeros(hidden.shape[0], T - L, hidden.shape[2])], dim=1)
                 mask = torch.cat([mask, mask.new_zeros(mask.shape[0], T - L)], dim=1)
             return hidden, mask
-        # Frozen transformer: cache each string's valid-token features.
+        # Frozen transformer: cache each string's valid-token features, computed one string at a
+        # time so that they do not depend on which strings share a call (see the class docstring).
         missing = list(OrderedDict.fromkeys(t for t in texts if t not in self._cache))
-        if missing:
-            with torch.no_grad():
-                h, m = self._run_transformer(missing)
-            for i, t in enumerate(missing):
-                self._cache[t] = h[i, : int(m[i].sum())].detach().cpu()
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+        for t in missing:
+            self._cache[t] = self.string_features(t)
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
         device = next(self.transformer.parameters()).device
         hidden = torch.zeros(len(texts), T, self.hidden_dim, device=device)
         mask = torch.zeros(len(texts), T, dtype=torch.bool, device=device)

@@ -66,3 +66,21 @@ def test_bad_inputs(frozen, tmp_path):
         frozen.encode_hidden("not a list")
     with pytest.raises(FileNotFoundError, match="config.json"):
         resolve_text_encoder_path(str(tmp_path / "missing"))
+
+
+def test_frozen_features_do_not_depend_on_the_batch_they_were_first_computed_in(frozen):
+    # A resumed training process fills its cache in another order than the uninterrupted one did:
+    # a question must get the same bits whether it was first met alone or next to longer strings.
+    question = "Where would you grasp this mug?"
+    neighbours = ["Which part of the chair would a person sit on when they are tired?", "pour", question,
+                  "Show me the screen of the laptop, the one that displays the pictures."]
+    frozen._cache.clear()
+    in_batch, in_mask = frozen.encode_hidden(neighbours)
+    frozen._cache.clear()
+    alone, alone_mask = frozen.encode_hidden([question])
+    assert torch.equal(in_mask[2], alone_mask[0])
+    assert torch.equal(in_batch[2], alone[0])
+    # and the batched transformer itself does round differently, so the rule above is what holds it
+    hidden, mask = frozen._run_transformer(neighbours)
+    n = int(mask[2].sum())
+    assert not torch.equal(hidden[2, :n], alone[0, :n])
