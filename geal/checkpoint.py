@@ -5,9 +5,18 @@ LR scheduler's, the RNG states of python, numpy and torch, the position in train
 step within the epoch), the best validation metric so far, and the run configuration. Everything in
 it is a tensor or a plain container, so it loads with ``torch.load(weights_only=True)``: reading a
 checkpoint never runs code from the file.
+
+Frozen pretrained weights that the model's constructor loads itself from an installed wheel or a
+local folder (the 2D image backbone, and the transformer text encoder when it is not fine-tuned) are
+not stored: the checkpoint records, per such module, where it comes from and the sha256 of its
+tensors ("external"), and loading checks that the freshly built model holds exactly those tensors.
+They are left out only while they are bit-identical to what the constructor loaded (a frozen module
+that changed anyway is stored in full), so a checkpoint always restores the exact model. ``best.pt``
+is written without optimizer and scheduler state (nothing resumes from it).
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import random
 from typing import Any
@@ -59,6 +68,80 @@ def unwrap(model: torch.nn.Module) -> torch.nn.Module:
         model, torch.nn.parallel.DistributedDataParallel) else model
 
 
+def state_digest(state: dict) -> str:
+    """sha256 over a state dict's keys, dtypes, shapes and bytes, in key order."""
+    digest = hashlib.sha256()
+    for key in sorted(state):
+        tensor = state[key].detach().cpu().contiguous()
+        digest.update(f"{key}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes() if tensor.numel() else b"")
+    return digest.hexdigest()
+
+
+def _sub_state(state: dict, prefix: str) -> dict:
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+
+
+def external_modules(model: torch.nn.Module) -> dict:
+    """The frozen pretrained modules of a geal.models.GEAL that its constructor loads from a wheel
+    or a local folder: prefix in the state dict -> (module, a description of the source).
+
+    The 2D backbone is always frozen; the text transformer only when ``text_finetune`` is false.
+    Any other model has none."""
+    model = unwrap(model)
+    found = {}
+    backbone = getattr(model, "backbone", None)
+    if isinstance(backbone, torch.nn.Module) and hasattr(backbone, "identity") \
+            and not any(p.requires_grad for p in backbone.parameters()):
+        found["backbone."] = (backbone, f"backbone {backbone.identity}")
+    text = getattr(model, "text_encoder", None)
+    transformer = getattr(text, "transformer", None)
+    if isinstance(transformer, torch.nn.Module) and getattr(text, "finetune", True) is False \
+            and not any(p.requires_grad for p in transformer.parameters()):
+        name = getattr(getattr(model, "config", None), "text_encoder", "?")
+        found["text_encoder.transformer."] = (transformer, f"text encoder {name!r} (frozen)")
+    return found
+
+
+def remember_pristine_weights(model: torch.nn.Module) -> dict:
+    """Record the digest of each external module's weights as the constructor loaded them; call it
+    right after building the model (geal.train does). :func:`save_checkpoint` leaves a module out
+    only while its weights still have this digest (without a record, the first save's digest is
+    taken, which is right for a model whose frozen modules were never trained).
+
+    Returns:
+        prefix -> digest.
+    """
+    digests = {}
+    for prefix, (module, _) in external_modules(model).items():
+        if getattr(module, "_geal_pristine_digest", None) is None:
+            module._geal_pristine_digest = state_digest(module.state_dict())
+        digests[prefix] = module._geal_pristine_digest
+    return digests
+
+
+def split_external(model: torch.nn.Module) -> tuple[dict, dict]:
+    """The model's state dict without its unchanged external modules, and their records.
+
+    Returns:
+        (stored, external): stored is the state dict to save; external maps each left-out prefix to
+        {"source": str, "sha256": digest, "tensors": count}.
+    """
+    model = unwrap(model)
+    state = model.state_dict()
+    pristine = remember_pristine_weights(model)
+    external = {}
+    for prefix, (module, source) in external_modules(model).items():
+        sub = _sub_state(state, prefix)
+        digest = state_digest(sub)
+        if digest != pristine[prefix]:
+            continue  # changed since it was loaded: store it in full
+        external[prefix] = {"source": source, "sha256": digest, "tensors": len(sub)}
+        for key in sub:
+            del state[prefix + key]
+    return state, external
+
+
 def save_checkpoint(path: str | os.PathLike, *, model: torch.nn.Module, run_config: dict, stage: int,
                     epoch: int, step: int = 0, optimizer=None, scheduler=None, best_metric: float | None = None,
                     best_epoch: int | None = None, model_hash: str | None = None, extra: dict | None = None) -> None:
@@ -78,12 +161,14 @@ def save_checkpoint(path: str | os.PathLike, *, model: torch.nn.Module, run_conf
         model_hash: hash of the full model configuration (RunConfig.model_hash()).
         extra: anything else (plain values / tensors).
     """
+    stored, external = split_external(model)
     state = {
         "format": FORMAT,
         "stage": int(stage),
         "epoch": int(epoch),
         "step": int(step),
-        "model": unwrap(model).state_dict(),
+        "model": stored,
+        "external": external,
         "optimizer": optimizer.state_dict() if optimizer is not None else None,
         "scheduler": scheduler.state_dict() if scheduler is not None else None,
         "rng": rng_state(),
@@ -124,11 +209,35 @@ def load_checkpoint(path: str | os.PathLike, argument: str = "checkpoint") -> di
 
 
 def load_model_state(model: torch.nn.Module, state: dict, path: str, argument: str = "checkpoint") -> None:
-    """Load ``state['model']`` into ``model`` strictly, turning a key/shape mismatch into a clear error."""
+    """Load ``state['model']`` into ``model`` strictly, turning a key/shape mismatch into a clear error.
+
+    Modules the checkpoint records as external are not in ``state['model']``: the freshly built
+    ``model`` must already hold them (its constructor loads them from the wheel or folder), and their
+    sha256 must be the one recorded, else the installed weights differ from those trained with.
+    Every other parameter and buffer must be in the checkpoint, and nothing else may be."""
     model = unwrap(model)
     own = model.state_dict()
     theirs = state["model"]
-    missing = sorted(set(own) - set(theirs))
+    external = state.get("external") or {}
+    if not isinstance(external, dict):
+        raise ValueError(f"{argument}: {path!r} has a malformed 'external' record")
+    for prefix, record in sorted(external.items()):
+        sub = _sub_state(own, prefix)
+        if not sub:
+            raise ValueError(f"{argument}: {path!r} was written by a model with a frozen module {prefix!r} "
+                             f"({record.get('source')}) that this model does not have")
+        stored_too = sorted(prefix + k for k in sub if prefix + k in theirs)
+        if stored_too:
+            raise ValueError(f"{argument}: {path!r} both stores and refers to {prefix!r} "
+                             f"(e.g. {stored_too[0]}); the file is inconsistent")
+        digest = state_digest(sub)
+        if digest != record.get("sha256") or len(sub) != record.get("tensors"):
+            raise ValueError(f"{argument}: {path!r} was trained with other weights for {prefix.rstrip('.')!r} "
+                             f"({record.get('source')}: sha256 {str(record.get('sha256'))[:12]}..., "
+                             f"{record.get('tensors')} tensors) than the installed ones (sha256 {digest[:12]}..., "
+                             f"{len(sub)} tensors); install the wheel or folder it was trained with")
+    covered = {k for k in own if any(k.startswith(prefix) for prefix in external)}
+    missing = sorted(set(own) - set(theirs) - covered)
     unexpected = sorted(set(theirs) - set(own))
     mismatched = sorted(k for k in set(own) & set(theirs) if tuple(own[k].shape) != tuple(theirs[k].shape))
     if missing or unexpected or mismatched:
@@ -143,7 +252,10 @@ def load_model_state(model: torch.nn.Module, state: dict, path: str, argument: s
             parts.append(f"{len(mismatched)} shape mismatch(es) ({preview(mismatched)})")
         raise ValueError(f"{argument}: {path!r} was written by a model of another configuration: "
                          + "; ".join(parts))
-    model.load_state_dict(theirs, strict=True)
+    full = dict(theirs)
+    for key in covered:
+        full[key] = own[key]  # verified above: the constructor's weights are the recorded ones
+    model.load_state_dict(full, strict=True)
 
 
 def check_same_model(state: dict, model_section: dict, path: str, argument: str = "checkpoint") -> None:

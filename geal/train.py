@@ -40,7 +40,7 @@ import torch
 import torch.distributed as dist
 
 from geal.atomic import atomic_write
-from geal.checkpoint import (check_same_model, load_checkpoint, load_model_state,
+from geal.checkpoint import (check_same_model, load_checkpoint, load_model_state, remember_pristine_weights,
                              save_checkpoint, set_rng_state, unwrap)
 from geal.config import RunConfig, StageConfig
 from geal.feature_cache import FeatureCache, dataset_identity
@@ -144,6 +144,11 @@ def ensure_synth(folder: str, num_objects: int, seed: int, fmt: str) -> str:
                          f"pass --data or use another --out")
     parent = os.path.dirname(os.path.abspath(folder))
     os.makedirs(parent, exist_ok=True)
+    import shutil
+
+    for name in os.listdir(parent):  # what a killed generation left (ours by name, never renamed into place)
+        if name.startswith(".tmp-geal-synth-") and os.path.isdir(os.path.join(parent, name)):
+            shutil.rmtree(os.path.join(parent, name), ignore_errors=True)
     tmp = tempfile.mkdtemp(prefix=".tmp-geal-synth-", dir=parent)
     synth.generate(tmp, num_objects, seed=seed, fmt=fmt)
     with open(os.path.join(tmp, ".geal-synth.json"), "w", encoding="utf-8") as handle:
@@ -389,6 +394,42 @@ class StageResult:
     stopped_early: bool = False
 
 
+# Files of a stage folder that geal writes through geal.atomic, whose temporaries are named
+# ".<name>.<random>.tmp" (tempfile.mkstemp in geal.atomic).
+STAGE_FILES = ("best.pt", "last.pt", "epochs.csv", "steps.csv", "config.yaml")
+
+
+def remove_stale_temporaries(folder: str) -> list[str]:
+    """Delete the temporaries a killed write of a stage file left in ``folder`` (".best.pt.*.tmp" and
+    the like, up to a checkpoint's size each). Only names of geal's own atomic writes are touched.
+
+    Call it before anything of this run writes there (two runs into one stage folder at once are
+    refused anyway: the second finds last.pt).
+
+    Returns:
+        The names removed.
+    """
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except FileNotFoundError:
+        return removed
+    for name in sorted(names):
+        if not (name.startswith(".") and name.endswith(".tmp")):
+            continue
+        base = name[1:-len(".tmp")]
+        if not any(base.startswith(f"{stage_file}.") and len(base) > len(stage_file) + 1 for stage_file in STAGE_FILES):
+            continue
+        path = os.path.join(folder, name)
+        if os.path.isfile(path) and not os.path.islink(path):
+            try:
+                os.unlink(path)
+            except FileNotFoundError:
+                continue
+            removed.append(name)
+    return removed
+
+
 def stage_dir(out_dir: str, stage: int) -> str:
     """The folder of one stage's checkpoints and logs inside a run folder."""
     return os.path.join(out_dir, f"stage{stage}")
@@ -430,7 +471,8 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
                 resume: bool = False, init: Optional[str] = None, progress: bool = True,
                 cache_dir: Optional[str] = None, overwrite: bool = False,
                 stop_after_steps: Optional[int] = None, keep_model: bool = False,
-                log: Callable[[str], None] = print) -> StageResult:
+                log: Callable[[str], None] = print,
+                after_write: Optional[Callable[[str], None]] = None) -> StageResult:
     """Run one training stage.
 
     Args:
@@ -452,6 +494,8 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
             right after the checkpoint of that step; for tests of resume.
         keep_model: return the trained model in the result.
         log: where to print one-line messages (rank 0).
+        after_write: called with each file's path right after it was written (best.pt, last.pt,
+            epochs.csv, steps.csv, in that order); the tests kill the process there.
 
     Returns:
         StageResult.
@@ -473,6 +517,8 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
     try:
         if info.is_main:
             os.makedirs(folder, exist_ok=True)
+            for removed in remove_stale_temporaries(folder):
+                say(f"stage {stage}: removed {removed}, left by an interrupted write")
         root = resolve_data_root(run_config, data_root, out_dir, info)
         setting = run_config.data.setting
         train_set = open_dataset(root, "train", setting=setting, training=True, seed=run_config.seed)
@@ -488,6 +534,7 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
         # Same initial weights on every rank (DDP also broadcasts rank 0's at wrap time).
         seed_everything(derived_seed(run_config.seed, stage, 0xC0FFEE))
         model = GEAL(run_config.model_config()).to(info.device)
+        remember_pristine_weights(model)  # checkpoints refer to the wheels' frozen weights by hash
 
         state = None
         if not resume and not overwrite and os.path.isfile(last_path):
@@ -567,14 +614,30 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
             purge = len(history["steps"]) if state is not None else None
             writer = SummaryWriter(os.path.join(folder, "tensorboard"), purge_step=purge)
 
-        def checkpoint(epoch: int, step: int, path: str = last_path) -> None:
+        def checkpoint(epoch: int, step: int, best: bool = False) -> None:
+            """Write best.pt (when ``best``), then last.pt, then the CSVs; each file atomically.
+
+            The order is what keeps best.pt safe from a kill at any instant: last.pt, the state a
+            resume starts from, only names epoch e as the best once best.pt holds epoch e. A kill
+            between the two leaves last.pt at the state before epoch e, so the resume trains epoch
+            e again (exactly), finds it best again and rewrites best.pt. best.pt holds no optimizer
+            or scheduler state: nothing resumes from it."""
             if not info.is_main:
                 return
-            save_checkpoint(path, model=model, run_config=run_config.to_dict(), stage=stage, epoch=epoch,
-                            step=step, optimizer=optimizer, scheduler=scheduler, best_metric=best_metric,
-                            best_epoch=best_epoch, model_hash=run_config.model_hash(), extra={"history": history})
-            _write_csv_atomic(os.path.join(folder, "epochs.csv"), EPOCH_FIELDS, history["epochs"])
-            _write_csv_atomic(os.path.join(folder, "steps.csv"), STEP_FIELDS, history["steps"])
+            common = dict(model=model, run_config=run_config.to_dict(), stage=stage, epoch=epoch, step=step,
+                          best_metric=best_metric, best_epoch=best_epoch, model_hash=run_config.model_hash())
+            if best:
+                save_checkpoint(best_path, **common, extra={"history": history})
+                if after_write is not None:
+                    after_write(best_path)
+            save_checkpoint(last_path, **common, optimizer=optimizer, scheduler=scheduler, extra={"history": history})
+            if after_write is not None:
+                after_write(last_path)
+            for name, fields, rows in (("epochs.csv", EPOCH_FIELDS, history["epochs"]),
+                                       ("steps.csv", STEP_FIELDS, history["steps"])):
+                _write_csv_atomic(os.path.join(folder, name), fields, rows)
+                if after_write is not None:
+                    after_write(os.path.join(folder, name))
 
         steps_this_call = 0
         stopped = False
@@ -650,8 +713,9 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
                    "train_consistency_loss": sums["consistency_loss"] / count,
                    "seconds": round(time.time() - epoch_start, 2), **metrics}
             score = metrics.get(f"val_{SELECTION_METRIC}")
-            improved = info.is_main and (best_metric is None or (score is not None and score > best_metric)
-                                         or (score is None and not os.path.isfile(best_path)))
+            # last.pt's record decides, never whether a best.pt file exists (a kill may have written
+            # best.pt ahead of last.pt; the epoch is then trained again and found best again)
+            improved = info.is_main and (best_metric is None or (score is not None and score > best_metric))
             if improved:
                 best_metric = score if score is not None else best_metric
                 best_epoch = epoch + 1
@@ -663,9 +727,7 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
                         writer.add_scalar(f"epoch/{key}", value, epoch + 1)
                 writer.add_scalar("epoch/lr", row["lr"], epoch + 1)
                 writer.flush()
-            checkpoint(epoch + 1, 0)
-            if improved:
-                checkpoint(epoch + 1, 0, best_path)
+            checkpoint(epoch + 1, 0, best=improved)
             say(_epoch_line(row))
             steps_this_call_check = stop_after_steps is not None and steps_this_call >= stop_after_steps
             info.barrier()

@@ -51,6 +51,12 @@ def test_two_ranks_end_with_identical_weights(tmp_path):
 
     last = load_checkpoint(out / "stage2" / "last.pt")
     assert last["epoch"] == 2
-    assert all(torch.equal(last["model"][k], rank0[k]) for k in rank0)  # rank 0 wrote what both hold
+    # rank 0 wrote what both hold: every stored tensor, and the frozen wheel weights by hash
+    assert all(torch.equal(last["model"][k], rank0[k]) for k in last["model"])
+    from geal.checkpoint import state_digest
+
+    for prefix, record in last["external"].items():
+        assert record["sha256"] == state_digest({k[len(prefix):]: v for k, v in rank0.items() if k.startswith(prefix)})
+    assert set(rank0) == set(last["model"]) | {k for k in rank0 if k.startswith(tuple(last["external"]))}
     steps = [row for row in last["extra"]["history"]["steps"]]
     assert len(steps) == 4  # 2 epochs x 2 steps, each step a global batch of 2 ranks x 2 samples
