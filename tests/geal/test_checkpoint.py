@@ -100,3 +100,53 @@ def test_load_for_inference_builds_the_trained_model_and_refuses_other_weights(t
     torch.save(state, tmp_path / "foreign.pt")
     with pytest.raises(ValueError, match="holds a configuration this version of geal does not accept"):
         checkpoint.load_for_inference(tmp_path / "foreign.pt")
+
+
+def test_frozen_wheel_weights_are_stored_as_hashes_and_verified_on_load(tmp_path):
+    from tiny_checkpoint import write_tiny_checkpoint
+
+    from geal.models import GEAL
+
+    path = write_tiny_checkpoint(tmp_path / "best.pt")
+    state = checkpoint.load_checkpoint(path)
+    assert set(state["external"]) == {"backbone.", "text_encoder.transformer."}
+    assert not any(k.startswith(("backbone.", "text_encoder.transformer.")) for k in state["model"])
+    model, run_config = checkpoint.load_for_inference(path)
+    torch.manual_seed(0)  # write_tiny_checkpoint's seed: the model it saved
+    original = GEAL(run_config.model_config()).state_dict()
+    restored = model.state_dict()
+    assert original.keys() == restored.keys()
+    assert all(torch.equal(original[k], restored[k]) for k in original)
+    # the rest of the model is what takes room: the two wheels' weights are ~105 MB
+    stored = sum(v.numel() * v.element_size() for v in state["model"].values())
+    assert os.path.getsize(path) < stored + 1_000_000
+
+    # other installed weights than the trained ones: refused, naming the module
+    other = GEAL(run_config.model_config())
+    with torch.no_grad():
+        next(other.backbone.parameters()).add_(1e-3)
+    with pytest.raises(ValueError, match=r"trained with other weights for 'backbone'"):
+        checkpoint.load_model_state(other, state, str(path))
+    # strict: a stored tensor missing from the file is an error, not silently the constructor's
+    del state["model"][next(k for k in state["model"] if k.startswith("pointnet."))]
+    with pytest.raises(ValueError, match="1 parameter\\(s\\) missing from the checkpoint"):
+        checkpoint.load_model_state(GEAL(run_config.model_config()), state, str(path))
+
+
+def test_a_frozen_module_that_changed_is_stored_in_full(tmp_path):
+    from tiny_checkpoint import tiny_run_config
+
+    from geal.models import GEAL
+
+    run_config = tiny_run_config(use_2d=False, use_cam=False)
+    model = GEAL(run_config.model_config())
+    checkpoint.remember_pristine_weights(model)
+    with torch.no_grad():
+        next(model.text_encoder.transformer.parameters()).mul_(0.5)
+    path = tmp_path / "last.pt"
+    checkpoint.save_checkpoint(path, model=model, run_config=run_config.to_dict(), stage=2, epoch=1)
+    state = checkpoint.load_checkpoint(path)
+    assert "text_encoder.transformer." not in state["external"]
+    fresh = GEAL(run_config.model_config())
+    checkpoint.load_model_state(fresh, state, str(path))
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), fresh.state_dict().values()))
