@@ -9,6 +9,8 @@ Seen and unseen come from one training run on the *unseen* setting's training sp
 object-affordance pairs of SPEC §5 removed from training and validation): "seen" is the test samples
 of the pairs that were trained on, "unseen" the test samples of the held-out pairs.
 """
+import json
+import os
 
 DEFAULT_OUT = "runs/quickstart"
 
@@ -18,6 +20,62 @@ configuration), evaluate seen / unseen / the corruption suite, and write a repor
 (report.md, loss_curves.png, heatmaps.png, results/*.json). About 10 minutes on 2 CPU cores.
 Rerunning with the same --out reuses finished steps (data, suite) and resumes training.
 """
+
+
+DEFAULT_THREADS = 2  # the count README's figures were measured with
+THREADS_FILE = "threads.json"
+
+
+def choose_threads(requested: int, out: str) -> tuple[int, str]:
+    """The torch thread count of a quickstart run in ``out``, and why.
+
+    ``--threads N`` (N > 0) wins; otherwise an earlier (interrupted) run's recorded count, so that
+    resuming trains on as many threads as the start did; otherwise DEFAULT_THREADS. The machine's
+    load never matters: the same command must give the same model.
+
+    Raises:
+        ValueError: a negative count, or an unreadable record.
+    """
+    if not isinstance(requested, int) or isinstance(requested, bool) or requested < 0:
+        raise ValueError(f"--threads: expected an integer >= 0, got {requested!r}")
+    recorded = None
+    path = os.path.join(out, THREADS_FILE)
+    if os.path.isfile(path):
+        try:
+            with open(path, "r", encoding="utf-8") as handle:
+                recorded = int(json.load(handle)["torch_threads"])
+        except (ValueError, KeyError, TypeError) as error:
+            raise ValueError(f"--out: {path} is not a thread record written by geal quickstart ({error}); "
+                             f"delete it or pass --threads") from None
+    if requested > 0:
+        if recorded is not None and recorded != requested:
+            print(f"[quickstart] note: {out} was started with {_count(recorded, 'torch thread')}; resuming on "
+                  f"{requested} gives another model than an uninterrupted run would", flush=True)
+        return requested, "--threads"
+    if recorded is not None:
+        return recorded, f"as recorded in {THREADS_FILE} by the run that started this folder"
+    return DEFAULT_THREADS, "the default; --threads to choose"
+
+
+def record_threads(out: str, threads: int, how: str) -> None:
+    """Write ``OUT/threads.json`` (atomically): the thread count the run's model depends on."""
+    from geal.atomic import atomic_write
+
+    with atomic_write(os.path.join(out, THREADS_FILE), "w", encoding="utf-8") as handle:
+        json.dump({"torch_threads": int(threads), "chosen": how}, handle)
+        handle.write("\n")
+
+
+def _note_threads_in_config(path: str, threads: int) -> None:
+    """Prefix the run's config.yaml with a comment naming the thread count (a comment, so the file
+    still loads as a run configuration)."""
+    from geal.atomic import atomic_write
+
+    with open(path, "r", encoding="utf-8") as handle:
+        text = handle.read()
+    with atomic_write(path, "w", encoding="utf-8") as handle:
+        handle.write(f"# geal quickstart trained this run on {_count(threads, 'torch thread')} "
+                     f"(recorded in {THREADS_FILE}; the model depends on the count)\n" + text)
 
 
 def add_parser(subparsers):
@@ -39,8 +97,10 @@ def add_parser(subparsers):
                         help="evaluate at most this many samples per corrupted set, 35 sets (default: %(default)s; "
                              "0 = all)")
     parser.add_argument("--threads", type=int, default=0,
-                        help="torch CPU threads (default 0: torch's default, or 1 when the machine is already "
-                             "busier than its core count, where more threads only contend)")
+                        help=f"torch CPU threads (default 0: {DEFAULT_THREADS}, or the count an earlier run in --out "
+                             f"recorded). The trained model depends on the thread count (sums split across threads "
+                             f"round differently), so it is fixed, never taken from the machine's load, and "
+                             f"recorded in OUT/{THREADS_FILE} and OUT/config.yaml")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     parser.set_defaults(func=run)
@@ -234,17 +294,14 @@ def run(args) -> int:
     limit = args.max_eval_samples
     if args.threads < 0:
         raise ValueError(f"--threads: expected an integer >= 0, got {args.threads}")
-    threads = args.threads
-    if threads == 0 and hasattr(os, "getloadavg") and os.getloadavg()[0] > (os.cpu_count() or 1):
-        threads = 1
-        print(f"[quickstart] the machine is busy (load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): "
-              f"using 1 torch thread (--threads to choose)", flush=True)
-    if threads:
-        torch.set_num_threads(threads)
     run_config = config_module.load(args.config)
     objects = args.objects if args.objects is not None else run_config.data.synth_objects
     out = os.path.abspath(args.out)
+    threads, how = choose_threads(args.threads, out)
     os.makedirs(out, exist_ok=True)
+    record_threads(out, threads, how)
+    torch.set_num_threads(threads)
+    print(f"[quickstart] torch on {_count(threads, 'thread')} ({how})", flush=True)
 
     def phase(name, began):
         timings[name] = round(time.time() - began, 1)
@@ -257,6 +314,7 @@ def run(args) -> int:
                                           synth_seed=args.seed)
     run_config.seed = args.seed
     config_module.save(run_config, os.path.join(out, "config.yaml"))
+    _note_threads_in_config(os.path.join(out, "config.yaml"), threads)
     seen_test = seen_pairs_subset(open_dataset(data_root, "test", setting="seen", training=False))
     try:
         unseen_test = open_dataset(data_root, "test", setting="unseen", training=False)

@@ -58,3 +58,29 @@ def test_quickstart_end_to_end_on_a_tiny_configuration(tmp_path, capsys):
     # a second run in the same folder reuses data, checkpoints and the suite instead of failing
     assert cli.main(["quickstart", "--out", str(out), "--objects", "57", "--config", str(tmp_path / "tiny.yaml"),
                      "--max-eval-samples", "2", "--max-corrupt-samples", "1", "--no-progress"]) == 0
+
+
+def test_thread_count_is_fixed_recorded_and_never_follows_the_load(tmp_path, monkeypatch, capsys):
+    from geal.commands import quickstart
+
+    out = str(tmp_path / "run")
+    # a machine far busier than its cores (the old rule switched to 1 thread here)
+    monkeypatch.setattr(quickstart.os, "getloadavg", lambda: (64.0, 64.0, 64.0))
+    assert quickstart.choose_threads(0, out) == (quickstart.DEFAULT_THREADS, "the default; --threads to choose")
+    assert quickstart.choose_threads(3, out)[0] == 3
+    (tmp_path / "run").mkdir()
+    quickstart.record_threads(out, 3, "--threads")
+    assert json.loads((tmp_path / "run" / quickstart.THREADS_FILE).read_text())["torch_threads"] == 3
+    # a resumed run trains on the count the folder was started with, unless told otherwise (with a note)
+    assert quickstart.choose_threads(0, out)[0] == 3
+    capsys.readouterr()
+    assert quickstart.choose_threads(1, out)[0] == 1
+    assert "started with 3 torch threads" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="--threads: expected an integer >= 0"):
+        quickstart.choose_threads(-1, out)
+    # the run's config.yaml names the count and still loads as a configuration
+    path = tmp_path / "run" / "config.yaml"
+    config.save(config.load("quickstart"), path)
+    quickstart._note_threads_in_config(str(path), 3)
+    assert path.read_text().startswith("# geal quickstart trained this run on 3 torch threads")
+    assert config.load(str(path)).to_dict() == config.load("quickstart").to_dict()
