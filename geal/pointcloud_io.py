@@ -417,6 +417,64 @@ def atomic_write_bytes(path, data: bytes) -> None:
         stream.write(data)
 
 
+OUTPUT_LOCK = ".geal-predict.lock"
+
+
+class _FolderLock:
+    """An exclusive flock on ``<folder>/.geal-predict.lock``, released by :meth:`release`, on leaving
+    a ``with`` block, or when the object is dropped (the descriptor closes)."""
+
+    def __init__(self, handle):
+        self._handle = handle
+
+    def release(self) -> None:
+        if self._handle is not None:
+            self._handle.close()  # closing the descriptor drops the flock
+            self._handle = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def __del__(self):
+        self.release()
+
+
+def lock_output_folder(out_dir, timeout: float = 600.0) -> _FolderLock:
+    """Take the output folder of ``geal predict`` for this run: two runs into one folder then write
+    one after the other, each its whole set of files, never a mix of both.
+
+    Args:
+        out_dir: the folder (created if missing).
+        timeout: seconds to wait for another run to finish writing.
+
+    Raises:
+        RuntimeError: another run held the folder for ``timeout`` seconds (the message names it).
+    """
+    import time
+
+    os.makedirs(out_dir, exist_ok=True)
+    path = os.path.join(out_dir, OUTPUT_LOCK)
+    handle = open(path, "a+b")
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no locking
+        return _FolderLock(handle)
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return _FolderLock(handle)
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                handle.close()
+                raise RuntimeError(f"--out: another geal predict has been writing into {out_dir} for "
+                                   f"{timeout:.0f} s (it holds {path}); wait for it or choose another --out") from None
+            time.sleep(0.05)
+
+
 def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray) -> dict:
     """Writes per-point scores as ``{stem}_scores.npy`` and ``{stem}_scores.ply`` (points coloured by
     score with geal.pictures' heat-on-grey colours, as in the PNGs), atomically.
@@ -426,6 +484,10 @@ def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray) -> 
         stem: file-name stem.
         points: [N, 3] coordinates to store in the PLY.
         scores: [N] in [0, 1].
+
+    A run's set of files starts here: the stem's optional files of an earlier run
+    (``{stem}_kept_indices.npy``, ``{stem}_views.png``) are removed, and written again by the caller
+    when this run makes them. Hold :func:`lock_output_folder` around the whole set.
 
     Returns:
         {"npy": path, "ply": path}
@@ -440,6 +502,11 @@ def write_scores(out_dir, stem: str, points: np.ndarray, scores: np.ndarray) -> 
     scores = np.asarray(scores, dtype=np.float32)
     if points.shape != (len(scores), 3):
         raise ValueError(f"write_scores: points {list(points.shape)} and scores {list(scores.shape)} disagree")
+    for optional in (f"{stem}_kept_indices.npy", f"{stem}_views.png"):
+        try:
+            os.unlink(os.path.join(out_dir, optional))
+        except FileNotFoundError:
+            pass
     npy_path = os.path.join(out_dir, f"{stem}_scores.npy")
     ply_path = os.path.join(out_dir, f"{stem}_scores.ply")
     buffer = io.BytesIO()

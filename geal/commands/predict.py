@@ -53,7 +53,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from geal.pointcloud_io import load_object, write_scores
+    from geal.pointcloud_io import load_object, lock_output_folder, write_scores
     from geal.predict import check_mode, check_question, detect_up_axis, load_model, predict_points, to_y_up
 
     question = check_question(args.question)  # fail fast, before loading anything heavy
@@ -77,6 +77,7 @@ def run(args) -> int:
     prediction = predict_points(loaded.model, obj.points, question, object_class=object_class, mode=args.mode,
                                 seed=args.seed)
     stem = os.path.splitext(os.path.basename(args.points))[0]
+    folder_lock = lock_output_folder(args.out)  # noqa: F841 (held until run returns: one run's set at a time)
     paths = write_scores(args.out, stem, obj.points, prediction.scores)
     if obj.kept_indices is not None:
         from geal.pointcloud_io import atomic_write_bytes

@@ -97,3 +97,41 @@ def test_running_out_of_memory_names_the_file(tmp_path):
     done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300)
     assert "REFUSED --points: ran out of memory reading" in done.stdout, done.stdout + done.stderr[-3000:]
     assert "huge.ply" in done.stdout and "convert the cloud to .npy" in done.stdout
+
+
+def test_one_predict_run_at_a_time_writes_into_a_folder(tmp_path):
+    from geal.pointcloud_io import lock_output_folder
+
+    out = tmp_path / "out"
+    # another process holds the folder (a geal predict writing its files) ...
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time\n"
+        "from geal.pointcloud_io import lock_output_folder\n"
+        "lock = lock_output_folder(sys.argv[1])\n"
+        "print('held', flush=True)\n"
+        "sys.stdin.readline()\n"), str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RuntimeError, match=r"--out: another geal predict has been writing into .*out"):
+            lock_output_folder(out, timeout=0.3)
+        holder.stdin.write("\n")
+        holder.stdin.flush()
+        assert holder.wait(timeout=60) == 0
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+    with lock_output_folder(out, timeout=5):  # ... and once it is done, the next run gets it
+        pass
+
+
+def test_a_run_starts_its_own_set_of_files(tmp_path):
+    from geal.pointcloud_io import write_scores
+
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("mug_kept_indices.npy", "mug_views.png", "bowl_views.png"):
+        (out / name).write_bytes(b"from an earlier run")
+    points = _cloud(100).astype(np.float32)
+    write_scores(out, "mug", points, np.linspace(0, 1, 100))
+    assert sorted(p.name for p in out.iterdir()) == ["bowl_views.png", "mug_scores.npy", "mug_scores.ply"]
+    np.testing.assert_array_equal(np.load(out / "mug_scores.npy"), np.linspace(0, 1, 100).astype(np.float32))
