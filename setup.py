@@ -99,6 +99,7 @@ setup(
         "torch==2.13.0",
         "numpy",
         "trimesh",
+        "charset_normalizer",  # trimesh imports it to read .obj files but does not declare it
         "transformers",
         "safetensors",
         "tqdm",

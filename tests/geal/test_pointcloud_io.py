@@ -135,3 +135,14 @@ def test_a_run_starts_its_own_set_of_files(tmp_path):
     write_scores(out, "mug", points, np.linspace(0, 1, 100))
     assert sorted(p.name for p in out.iterdir()) == ["bowl_views.png", "mug_scores.npy", "mug_scores.ply"]
     np.testing.assert_array_equal(np.load(out / "mug_scores.npy"), np.linspace(0, 1, 100).astype(np.float32))
+
+
+def test_an_obj_file_that_is_not_utf8_loads(tmp_path):
+    # trimesh guesses the encoding of a non-UTF-8 .obj with charset_normalizer (a declared dependency)
+    import trimesh
+    text = trimesh.creation.box().export(file_type="obj")
+    path = tmp_path / "box.obj"
+    path.write_bytes(b"# mod\xe8le export\xe9 par un logiciel ancien\n" + text.encode())
+    loaded = load_object(path, num_samples=256)
+    assert loaded.source == "mesh" and loaded.points.shape == (256, 3)
+    assert np.abs(loaded.points).max() <= 0.5 + 1e-6  # the unit box's surface
