@@ -84,3 +84,19 @@ def test_thread_count_is_fixed_recorded_and_never_follows_the_load(tmp_path, mon
     quickstart._note_threads_in_config(str(path), 3)
     assert path.read_text().startswith("# geal quickstart trained this run on 3 torch threads")
     assert config.load(str(path)).to_dict() == config.load("quickstart").to_dict()
+
+
+def test_help_and_readme_state_the_same_timings():
+    import os
+    import re
+
+    from geal.commands.quickstart import DESCRIPTION
+
+    readme = open(os.path.join(os.path.dirname(__file__), "..", "..", "README.md"), encoding="utf-8").read()
+    stated = re.search(r"about (\d+) min on 2 quiet cores, about (\d+) min on a busy machine", readme)
+    assert stated, "README no longer states the quickstart's time"
+    help_text = " ".join(DESCRIPTION.split())
+    assert f"About {stated.group(1)} minutes on 2 quiet CPU cores" in help_text
+    assert f"about {stated.group(2)} on a busy machine" in help_text
+    for measured in re.findall(r"\((\d+\.\d) min measured", help_text):
+        assert f"{measured} min wall" in readme
