@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from geal import pointcloud_io
-from geal.pointcloud_io import PointsTooLargeError, load_object
+from geal.pointcloud_io import load_object
 
 
 def _cloud(n, seed=0):

@@ -6,6 +6,7 @@ best.pt, and clean the temporaries a killed write leaves.
 The data is three geal-synth mugs (12 samples) at 256 points, batch 4 (3 steps per epoch), so the
 frozen text encoder meets the questions in batches of 4 and a resumed process meets them in another
 order than the uninterrupted one did. The model is the 3D branch of training_fixtures' tiny model.
+The random kill step is printed on failure; GEAL_TEST_SEED or GEAL_TEST_NTH (1, 2, 4, 5) replay one.
 """
 import json
 import os
@@ -128,7 +129,7 @@ def test_resume_after_kill_9_at_a_random_step_is_exact(data, straight, tmp_path)
     seed = int(os.environ.get("GEAL_TEST_SEED", random.SystemRandom().randrange(1 << 30)))
     # last.pt is written after every step but an epoch's last; a mid-epoch step of either epoch
     mid_epoch = [n for n in range(1, 2 * STEPS_PER_EPOCH + 1) if n % STEPS_PER_EPOCH != 0]
-    nth = int(os.environ["GEAL_TEST_NTH"]) if "GEAL_TEST_NTH" in os.environ else [1, 2, 4, 5][random.Random(seed).randrange(4)]
+    nth = int(os.environ.get("GEAL_TEST_NTH", 0)) or random.Random(seed).choice(mid_epoch)
     assert nth in mid_epoch
     out = tmp_path / "killed"
     kill_child(data, out, "last.pt", nth)
