@@ -85,6 +85,28 @@ class BuildExt(BuildExtension.with_options(use_ninja=True)):
             fcntl.flock(lock, fcntl.LOCK_EX)
             return super().build_extensions()
 
+    def copy_file(self, infile, outfile, *args, **kwargs):
+        """An editable install copies the built library into geal_splat/: replace it (a temporary
+        sibling, then os.replace) rather than rewrite it in place, which would change the code under
+        every running process that has the old one loaded."""
+        if os.path.isdir(outfile):
+            outfile = os.path.join(outfile, os.path.basename(infile))
+        if not os.path.exists(outfile):
+            return super().copy_file(infile, outfile, *args, **kwargs)
+        import shutil
+        import tempfile
+
+        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(outfile)}.", dir=os.path.dirname(outfile))
+        os.close(fd)
+        try:
+            shutil.copy2(infile, tmp)
+            os.replace(tmp, outfile)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return outfile, True
+
 
 setup(
     name="geal",

@@ -26,10 +26,11 @@ def counts(runner: str, text: str):
                 found.get("failed", 0) + found.get("error", 0) + found.get("errors", 0),
                 found.get("skipped", 0) + found.get("xfailed", 0))
     if runner == "ctest":
-        match = re.findall(r"tests passed, (\d+) tests? failed out of (\d+)", text)
+        # "100% tests passed out of 2" (newer ctest, none failed) or "67% tests passed, 1 tests failed out of 3"
+        match = re.findall(r"\d+% tests passed(?:, (\d+) tests? failed)? out of (\d+)", text)
         if not match:
             return None
-        failed, total = map(int, match[-1])
+        failed, total = int(match[-1][0] or 0), int(match[-1][1])
         return total - failed, failed, 0
     raise ValueError(f"runner must be 'pytest' or 'ctest', got {runner!r}")
 

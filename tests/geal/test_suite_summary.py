@@ -46,6 +46,9 @@ def test_ctest_closing_line_and_missing_results():
     assert suite_summary.summary_line("ctest", log, 8) == "ctest: 2 passed, 1 failed (exit 8)"
     assert suite_summary.summary_line("ctest", "100% tests passed, 0 tests failed out of 12\n", 0) == \
         "ctest: 12 passed, 0 failed"
+    # ctest 3.2x's own words when nothing failed (seen from tests/cpp/run_ctest.sh here)
+    log = "2/2 Test #2: kernels_native ...   Passed    1.22 sec\n\n100% tests passed out of 2\n\nTotal Test time (real) =   2.39 sec\n"
+    assert suite_summary.summary_line("ctest", log, 0) == "ctest: 2 passed, 0 failed"
     assert suite_summary.summary_line("ctest", "CMake Error: no compiler\n", 2) == "ctest: no result (exit 2)"
     assert suite_summary.summary_line("pytest", "ImportError while loading conftest\n", 4) == "pytest: no result (exit 4)"
     with pytest.raises(ValueError, match="runner must be"):
