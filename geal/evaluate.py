@@ -113,32 +113,54 @@ def evaluate_model(model, dataset, batch_size: int = 8, mode: str = "3d", max_sa
         geal.metrics.evaluate's dict ("overall", "per_class", "per_affordance", "num_samples",
         "one_class_policy") plus "mode".
     """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    was_training = model.training
+    model.eval()
+    try:
+        def predict(points, questions, object_classes, _affordances):
+            return predict_batch(model, points, questions, object_classes, mode)
+
+        result = evaluate_predictor(predict, dataset, batch_size, max_samples, progress, desc, return_samples)
+    finally:
+        model.train(was_training)
+    result["mode"] = mode
+    return result
+
+
+def evaluate_predictor(predictor, dataset, batch_size: int = 8, max_samples: int = 0, progress: bool = True,
+                       desc: str = "eval", return_samples: bool = False) -> dict:
+    """The paper's tables for any predictor: a GEAL model's (``evaluate_model``) or a baseline's.
+
+    Args:
+        predictor: callable (points [B, N, 3], questions, object_classes, affordances) -> [B, N]
+            scores in [0, 1] (geal.question_sensitivity.Predictor; geal.baselines).
+        dataset, batch_size, max_samples, progress, desc, return_samples: as ``evaluate_model``.
+
+    Returns:
+        geal.metrics.evaluate's dict.
+    """
     from tqdm import tqdm
+
+    from geal.data import collate_samples
 
     if len(dataset) == 0:
         raise ValueError("the dataset to evaluate is empty")
-    from geal.data import collate_samples
-
-    was_training = model.training
-    model.eval()
     preds, gts, classes, affordances = [], [], [], []
     total = len(dataset) if max_samples <= 0 else min(len(dataset), max_samples)
-    try:
-        with tqdm(total=total, desc=desc, unit="sample", disable=not progress, leave=False) as bar:
-            for group in iterate_batches(dataset, batch_size, max_samples):
-                batch = collate_samples(group)
-                scores = predict_batch(model, batch["points"], batch["question"], batch["object_class"], mode)
-                for i in range(scores.shape[0]):
-                    preds.append(scores[i].cpu().numpy())
-                    gts.append(batch["mask"][i].cpu().numpy())
-                classes.extend(batch["object_class"])
-                affordances.extend(batch["affordance"])
-                bar.update(len(group))
-    finally:
-        model.train(was_training)
-    result = geal_metrics.evaluate(preds, gts, classes, affordances, return_samples=return_samples)
-    result["mode"] = mode
-    return result
+    with tqdm(total=total, desc=desc, unit="sample", disable=not progress, leave=False) as bar:
+        for group in iterate_batches(dataset, batch_size, max_samples):
+            batch = collate_samples(group)
+            with torch.inference_mode():
+                scores = predictor(batch["points"], batch["question"], batch["object_class"], batch["affordance"])
+            scores = scores.float().clamp(0.0, 1.0)
+            for i in range(scores.shape[0]):
+                preds.append(scores[i].cpu().numpy())
+                gts.append(batch["mask"][i].cpu().numpy())
+            classes.extend(batch["object_class"])
+            affordances.extend(batch["affordance"])
+            bar.update(len(group))
+    return geal_metrics.evaluate(preds, gts, classes, affordances, return_samples=return_samples)
 
 
 # --------------------------------------------------------------------------------------------------

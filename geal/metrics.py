@@ -232,3 +232,50 @@ def _check_scores(x: np.ndarray, name: str):
         raise ValueError(
             f"{name} must be scores in [0, 1] (probabilities, not logits), got values in [{lo:.4g}, {hi:.4g}]"
         )
+
+
+# --------------------------------------------------------------------------------------------------
+# confidence intervals
+
+
+def bootstrap_ci(values: Sequence, level: float = 0.95, resamples: int = 2000, seed: int = 0) -> dict:
+    """Mean and percentile-bootstrap confidence interval over samples.
+
+    Args:
+        values: per-sample figures; None entries (a one-class sample's AUC) are left out.
+        level: coverage of the interval.
+        resamples: bootstrap resamples.
+        seed: seed of the resampling (the interval is reproducible).
+
+    Returns:
+        {"mean", "low", "high", "count"}; all None when no value is defined.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    data = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    if data.size == 0:
+        return {"mean": None, "low": None, "high": None, "count": 0}
+    rng = np.random.default_rng(seed)
+    means = data[rng.integers(0, data.size, size=(resamples, data.size))].mean(axis=1)
+    tail = 100.0 * (1.0 - level) / 2.0
+    low, high = np.percentile(means, [tail, 100.0 - tail])
+    return {"mean": float(data.mean()), "low": float(low), "high": float(high), "count": int(data.size)}
+
+
+def seed_ci(values: Sequence[float], level: float = 0.95) -> dict:
+    """Mean and Student-t confidence interval over independent runs (seeds).
+
+    Returns:
+        {"mean", "low", "high", "count"}; with one run the interval is that run's value (no spread
+        can be estimated, and the count says so).
+    """
+    from scipy.stats import t as student_t
+
+    data = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    if data.size == 0:
+        return {"mean": None, "low": None, "high": None, "count": 0}
+    mean = float(data.mean())
+    if data.size == 1:
+        return {"mean": mean, "low": mean, "high": mean, "count": 1}
+    half = float(student_t.ppf(0.5 + level / 2.0, data.size - 1) * data.std(ddof=1) / np.sqrt(data.size))
+    return {"mean": mean, "low": mean - half, "high": mean + half, "count": int(data.size)}
