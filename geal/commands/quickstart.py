@@ -18,9 +18,9 @@ DESCRIPTION = """\
 Run GEAL end to end on generated data: generate geal-synth, train stage 1 and stage 2 (quickstart
 configuration), evaluate seen / unseen / the corruption suite, and write a report folder
 (report.md, loss_curves.png, heatmaps.png, results/*.json). About 3 minutes on 2 quiet CPU cores
-(2.8 min measured) and about 7 on a busy machine, where it uses 1 torch thread (6.8 min measured at
-load 3-4); README states the machine and load of both. Rerunning with the same --out reuses
-finished steps (data, suite) and resumes training.
+(2.8 min measured on 2 threads) and about 7 when other jobs keep the machine busy (6.8 min measured
+on 1 thread at load 3-4); README states the machine and load of both. Rerunning with the same
+--out reuses finished steps (data, suite) and resumes training.
 """
 
 
