@@ -97,6 +97,6 @@ def test_help_and_readme_state_the_same_timings():
     assert stated, "README no longer states the quickstart's time"
     help_text = " ".join(DESCRIPTION.split())
     assert f"About {stated.group(1)} minutes on 2 quiet CPU cores" in help_text
-    assert f"about {stated.group(2)} on a busy machine" in help_text
+    assert f"about {stated.group(2)} when other jobs keep the machine busy" in help_text
     for measured in re.findall(r"\((\d+\.\d) min measured", help_text):
         assert f"{measured} min wall" in readme
