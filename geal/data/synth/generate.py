@@ -2,7 +2,8 @@
 
 Object ``i`` of a dataset with seed ``S`` is class ``SYNTH_CLASSES[i % C]``, instance
 ``j = i // C`` of that class, built from ``numpy.random.default_rng([S, i])``: the same seed gives
-the same objects, and a larger dataset begins with the objects of a smaller one.
+the same objects, and a larger dataset begins with the objects of a smaller one. Each object stands
+upright (y up) and is turned about the vertical axis by a random angle.
 
 Splits, by object instance: instance j goes to ``SPLIT_CYCLE[j % 10]`` (7 train : 1 val : 2 test;
 the first instances of a class go to train, test, val so that even a tiny dataset has all three).
@@ -60,12 +61,21 @@ def make_object(index: int, seed: int = 0, num_points: int = POINTS_PER_OBJECT) 
     rng = np.random.default_rng([int(seed), int(index)])
     builder = BUILDERS[object_class](rng)
     points, normals, part_names, point_part = sample_parts(builder, num_points, rng)
+    # Objects stand upright (as in PIAD and LASO) but face any direction: a fixed front would let a
+    # model find a mug's handle by its x coordinate instead of its shape.
+    turn = _rotation_about_y(rng.uniform(0.0, 2.0 * np.pi))
+    points, normals = (points @ turn.T).astype(np.float32), (normals @ turn.T).astype(np.float32)
     masks = {affordance: soft_scores(points, normals, part_names, point_part, parts,
                                      SIGMA_OVERRIDES.get((object_class, affordance), SIGMA_FRACTION))
              for affordance, parts in AFFORDANCE_PARTS[object_class].items()}
     return {"shape_id": f"synth_{object_class}_{instance:05d}", "object_class": object_class,
             "split": object_split(index), "points": points, "normals": normals, "masks": masks,
             "part_names": part_names, "point_part": point_part}
+
+
+def _rotation_about_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def _piad_record(obj: dict) -> dict:
