@@ -1,23 +1,29 @@
-"""GEAL figures on geal-synth (issue 4, deliverable 8), written to benchmarks/results/:
+"""GEAL figures on geal-synth (issue 4, deliverable 8; issue 10, items 1 and 4), written to benchmarks/results/:
 
 1. accuracy: the full model (2D branch + CAM + GAFM, stages 1 and 2) against the 3D-only baseline
    (``use_2d: false``, stage 2 only), with the quickstart configuration and with a longer one (same
-   model, LONGER_FACTOR x the objects and epochs). Each model is trained in the unseen setting (the
-   LASO-Unseen held-out object-affordance pairs never reach training or validation) and scored on
-   the test samples of the pairs it trained on ("seen": new object instances), of the held-out pairs
-   ("unseen") and on the corrupted suite of the seen pairs (7 types x 5 levels, each type averaged
-   over its levels). --separate-seen trains a second model per variant in the seen setting for the
-   seen and corrupted rows, as the paper does (twice the training);
+   model, LONGER_FACTOR x the objects and epochs), each trained once per --seeds seed. Each model is
+   trained in the unseen setting (the LASO-Unseen held-out object-affordance pairs never reach
+   training or validation) and scored on the test samples of the pairs it trained on ("seen": new
+   object instances), of the held-out pairs ("unseen") and on the corrupted suite of the seen pairs
+   (7 types x 5 levels, --corrupt-samples samples per set, each type averaged over its levels).
+   Every table carries the question-blind baselines of geal.baselines (random, height only, the
+   class-height prior and the height-profile prior, fitted on the unseen-setting training split)
+   on the same samples, and the question-conditioning figures of geal.question_sensitivity for
+   each model and baseline. GEAL rows are means over seeds with a 95% Student-t CI over seeds and a
+   95% percentile-bootstrap CI over samples. --separate-seen trains a second model per variant and
+   seed in the seen setting for the seen and corrupted rows, as the paper does (twice the training);
 2. timing: the wall-time split of one stage-2 training step (2D backbone, rasterizer, PointNet++,
    text encoder, rest of the forward, backward, optimizer) for the quickstart model and the paper's.
 
 Outputs: bench_geal.json (everything), bench_geal.md (the tables), bench_geal_accuracy.png,
 bench_geal_corruptions.png, bench_geal_step_split.png. Training runs live under --work (outside the
-repository) and are reused when present (a rerun only redoes what is missing).
+repository, one folder per configuration, variant, setting and seed) and are reused when finished
+with the same configuration (their done.json); a rerun only redoes what is missing.
 
 Run:  python benchmarks/bench_geal.py                 # everything
       python benchmarks/bench_geal.py --part timing   # only the step split
-This trains 4 small models (8 with --separate-seen); see --help for the knobs that bound its time.
+This trains 4 small models per seed (8 with --separate-seen); see --help for the knobs that bound its time.
 """
 from __future__ import annotations
 
@@ -77,14 +83,19 @@ def run_configs(names, epochs_scale: float, objects: int = 0, val_samples: int =
     return configs
 
 
-def train_variant(run_config, variant: str, setting: str, out_dir: str, data_root: str, log) -> tuple:
-    """Trains (or reuses) one model; returns (stage-2 best checkpoint, seconds spent training)."""
+def train_variant(run_config, variant: str, setting: str, out_dir: str, data_root: str, log, seed: int = None) -> tuple:
+    """Trains (or reuses) one model; returns (stage-2 best checkpoint, seconds spent training).
+
+    ``seed`` (when given) replaces RunConfig.seed (model initialisation, data order, training noise).
+    A finished run is reused when its done.json records the same configuration (seed included)."""
     import dataclasses
 
     from geal.train import train_stage
 
     config = copy.deepcopy(run_config)
     config.data = dataclasses.replace(config.data, setting=setting)
+    if seed is not None:
+        config = dataclasses.replace(config, seed=int(seed))
     if variant == "3d_only":
         config.model = dict(config.model, use_2d=False, use_cam=False)
     best = os.path.join(out_dir, "stage2", "best.pt")
@@ -101,7 +112,7 @@ def train_variant(run_config, variant: str, setting: str, out_dir: str, data_roo
     start = time.perf_counter()
     stages = (2,) if variant == "3d_only" else (1, 2)
     for stage in stages:
-        log(f"training {variant} ({setting}) stage {stage} -> {out_dir}")
+        log(f"training {variant} ({setting}, seed {config.seed}) stage {stage} -> {out_dir}")
         train_stage(config, stage, out_dir, data_root=data_root, progress=False, log=lambda m: None)
     seconds = time.perf_counter() - start
     with open(marker, "w") as handle:
@@ -118,41 +129,238 @@ def pair_subset(dataset, held_out):
 
     if held_out is None:
         return dataset
-    keep = [i for i in range(len(dataset))
-            if ((dataset[i]["object_class"], dataset[i]["affordance"]) in LASO_UNSEEN_PAIRS) == held_out]
+    entries = getattr(dataset, "entries", None)
+    if entries is not None:  # read the pairs off the index instead of loading every cloud
+        pairs = [(entry[1], entry[2]) for entry in entries]
+    else:
+        pairs = [(dataset[i]["object_class"], dataset[i]["affordance"]) for i in range(len(dataset))]
+    keep = [i for i, pair in enumerate(pairs) if (pair in LASO_UNSEEN_PAIRS) == held_out]
     return Subset(dataset, keep)
 
 
-def evaluate_suite(model, suite: str, held_out: bool, max_samples: int) -> dict:
-    """The corrupted suite on the seen-pair samples only (the pairs the model trained on)."""
+# --------------------------------------------------------------------------------------------------
+# statistics over seeds and samples
+
+CLEAN_SPLITS = ("seen", "unseen", "corrupt_clean")  # corrupt_clean: the corrupted sets' samples, uncorrupted
+CI_METRICS = ("auc", "aiou")  # the metrics that get confidence intervals (SIM and MAE: means only)
+METRICS = ("auc", "aiou", "sim", "mae")
+
+
+def _mean_defined(values):
+    values = [v for v in values if v is not None]
+    return float(sum(values) / len(values)) if values else None
+
+
+def mean_entries(entries: list) -> dict:
+    """The mean over seeds of metric entries ({auc, aiou, sim, mae, count, ...}); count etc. from the first."""
+    out = {name: _mean_defined(entry.get(name) for entry in entries) for name in METRICS}
+    for key in ("count", "auc_count", "one_class"):
+        if key in entries[0]:
+            out[key] = entries[0][key]
+    return out
+
+
+def per_sample_mean(runs: list):
+    """Element-wise mean over runs of per-sample values (None = undefined, left out); None when the
+    runs do not hold the same number of samples (they cannot be matched sample by sample)."""
+    if not runs or len({len(run) for run in runs}) != 1:
+        return None
+    return [_mean_defined(values) for values in zip(*runs)]
+
+
+def sample_ci(runs: list) -> dict:
+    """Percentile-bootstrap CI over samples of per-sample values from several runs (seeds, or the sets
+    of a corrupted suite) of the same samples: each sample's values are averaged over the runs first
+    (the samples, not the runs, are what is resampled); runs of different lengths are pooled."""
+    from geal.metrics import bootstrap_ci
+
+    matched = per_sample_mean(runs)
+    values = matched if matched is not None else [v for run in runs for v in run]
+    result = bootstrap_ci(values)
+    result["method"] = "per-sample mean over runs" if matched is not None else "pooled"
+    return result
+
+
+def split_ci(per_seed_overall: list, per_seed_samples: list) -> dict:
+    """{metric: {"seeds": seed_ci over the seeds' overall means, "samples": bootstrap over samples}}."""
+    from geal.metrics import seed_ci
+
+    return {metric: {"seeds": seed_ci([overall[metric] for overall in per_seed_overall]),
+                     "samples": sample_ci([samples[metric] for samples in per_seed_samples])}
+            for metric in CI_METRICS}
+
+
+# --------------------------------------------------------------------------------------------------
+# evaluation
+
+
+def spread_subset(dataset, count: int):
+    """``count`` samples of ``dataset`` at evenly spaced indices (all of it when count <= 0 or it is
+    smaller): the first N samples of a split are a few objects of a few classes, a spread is not."""
+    import numpy as np
+    from torch.utils.data import Subset
+
+    if count <= 0 or count >= len(dataset):
+        return dataset
+    return Subset(dataset, sorted({int(i) for i in np.linspace(0, len(dataset) - 1, count).round()}))
+
+
+def sample_keys(dataset) -> list:
+    """(shape_id, affordance) of every sample, read off the index (Subsets of AffordanceDatasets)."""
+    indices = list(range(len(dataset)))
+    while hasattr(dataset, "indices"):
+        indices = [dataset.indices[i] for i in indices]
+        dataset = dataset.dataset
+    return [(dataset.entries[i][0], dataset.entries[i][2]) for i in indices]
+
+
+def open_suite(suite: str, held_out, count: int = 0) -> list:
+    """[(kind, level, dataset)] of a corrupted suite, each set restricted as ``pair_subset`` and then
+    to ``count`` evenly spaced samples (``spread_subset``; the same samples in every set)."""
     from geal.data import open_dataset
-    from geal.evaluate import evaluate_model, read_corruption_manifest, summarize_corruptions
+    from geal.evaluate import read_corruption_manifest
 
     entries, manifest = read_corruption_manifest(suite)
-    per_level = {}
-    for kind, level, folder in entries:
-        dataset = pair_subset(open_dataset(folder, manifest.get("split", "test"), training=False), held_out)
-        result = evaluate_model(model, dataset, batch_size=8, max_samples=max_samples, progress=False)
+    return [(kind, level, spread_subset(pair_subset(open_dataset(folder, manifest.get("split", "test"),
+                                                                 training=False), held_out), count))
+            for kind, level, folder in entries]
+
+
+def evaluate_suite(predictor, suite_sets: list, max_samples: int) -> tuple:
+    """Scores a predictor on every set of a corrupted suite (``open_suite``).
+
+    Returns:
+        (summary, samples): summary is geal.evaluate.summarize_corruptions's dict (per_kind,
+        per_level, mean); samples is {kind: {level (str): {metric: per-sample values}}}.
+    """
+    from geal.evaluate import evaluate_predictor, summarize_corruptions
+
+    per_level, samples = {}, {}
+    for kind, level, dataset in suite_sets:
+        result = evaluate_predictor(predictor, dataset, batch_size=8, max_samples=max_samples, progress=False,
+                                    return_samples=True)
         per_level.setdefault(kind, {})[str(level)] = result["overall"]
-    return summarize_corruptions(per_level)
+        samples.setdefault(kind, {})[str(level)] = result["samples"]
+    return summarize_corruptions(per_level), samples
+
+
+def evaluate_all(predictor, splits: dict, suite_sets: list, max_corrupt: int = 0) -> dict:
+    """One predictor on the clean splits ({name: dataset}) and on the corrupted suite.
+
+    Returns:
+        {split: overall, f"{split}_per_affordance": ..., "samples": {split: per-sample values,
+         "corrupt": {kind: {level: ...}}}, "corrupt": mean, "corrupt_per_kind", "corrupt_per_level"}.
+    """
+    from geal.evaluate import evaluate_predictor
+
+    out = {"samples": {}}
+    for split, dataset in splits.items():
+        result = evaluate_predictor(predictor, dataset, batch_size=8, progress=False, return_samples=True)
+        out[split] = result["overall"]
+        out[f"{split}_per_affordance"] = result["per_affordance"]
+        out["samples"][split] = result["samples"]
+    corrupted, corrupt_samples = evaluate_suite(predictor, suite_sets, max_corrupt)
+    out["corrupt"] = corrupted["mean"]
+    out["corrupt_per_kind"] = corrupted["per_kind"]
+    out["corrupt_per_level"] = corrupted["per_level"]
+    out["samples"]["corrupt"] = corrupt_samples
+    return out
+
+
+def _suite_samples(corrupt_samples: dict, metric: str) -> list:
+    """Per-sample values of every set of one run, one list per set (kind, level order)."""
+    return [levels[level][metric] for levels in corrupt_samples.values() for level in levels]
+
+
+def aggregate_runs(runs: list) -> dict:
+    """Means and CIs over runs (seeds) of ``evaluate_all`` results: the row of the JSON.
+
+    Clean splits and the corrupted mean get {metric: {"seeds", "samples"}} CIs (``split_ci``); for
+    the corrupted mean the bootstrap resamples test samples, each averaged over every set of the
+    suite and over the seeds; each corrupted set gets its own CIs under corrupt_per_level_ci."""
+    from geal.evaluate import summarize_corruptions
+
+    row = {"seeds_evaluated": len(runs)}
+    for split in CLEAN_SPLITS:
+        if split not in runs[0]:
+            continue
+        row[split] = mean_entries([run[split] for run in runs])
+        row[f"{split}_ci"] = split_ci([run[split] for run in runs], [run["samples"][split] for run in runs])
+        affordances = runs[0][f"{split}_per_affordance"]
+        row[f"{split}_per_affordance"] = {a: mean_entries([run[f"{split}_per_affordance"][a] for run in runs])
+                                          for a in affordances}
+    per_level = {kind: {level: mean_entries([run["corrupt_per_level"][kind][level] for run in runs])
+                        for level in levels} for kind, levels in runs[0]["corrupt_per_level"].items()}
+    summary = summarize_corruptions(per_level)
+    row["corrupt"] = summary["mean"]
+    row["corrupt_per_kind"] = summary["per_kind"]
+    row["corrupt_per_level"] = per_level
+    # Each run's suite collapsed to one value per test sample (its mean over the sets), when the sets
+    # hold the same samples; the seeds' CI is over each run's type-averaged mean.
+    suite_runs = {metric: [] for metric in CI_METRICS}
+    for run in runs:
+        for metric in CI_METRICS:
+            sets = _suite_samples(run["samples"]["corrupt"], metric)
+            collapsed = per_sample_mean(sets)
+            suite_runs[metric].append(collapsed if collapsed is not None else [v for s in sets for v in s])
+    from geal.metrics import seed_ci
+
+    row["corrupt_ci"] = {metric: {"seeds": seed_ci([run["corrupt"][metric] for run in runs]),
+                                  "samples": sample_ci(suite_runs[metric])} for metric in CI_METRICS}
+    row["corrupt_per_level_ci"] = {
+        kind: {level: split_ci([run["corrupt_per_level"][kind][level] for run in runs],
+                               [run["samples"]["corrupt"][kind][level] for run in runs]) for level in levels}
+        for kind, levels in per_level.items()}
+    return row
+
+
+def question_summary(per_seed: list) -> dict:
+    """Mean and seed CI of the question-conditioning figures over seeds (None entries skipped)."""
+    from geal.metrics import seed_ci
+
+    valid = [q for q in per_seed if q.get("median_correlation") is not None]
+    out = {name: seed_ci([q.get(name) for q in valid])
+           for name in ("median_correlation", "own_auc", "other_auc", "own_minus_other")}
+    out["objects"] = valid[0]["objects"] if valid else 0
+    out["auc_pairs"] = valid[0]["auc_pairs"] if valid else 0
+    return out
+
+
+def question_figures(predictor, dataset) -> dict:
+    """geal.question_sensitivity.question_sensitivity, or {"error": why} when the dataset has no object
+    with two or more affordances."""
+    from geal.question_sensitivity import question_sensitivity
+
+    try:
+        return question_sensitivity(predictor, dataset)
+    except ValueError as error:
+        return {"error": str(error), "median_correlation": None}
+
+
+def _strip_samples(run: dict) -> dict:
+    return {k: v for k, v in run.items() if k != "samples"}
 
 
 def accuracy_part(args, log) -> dict:
-    """Trains the two variants per configuration in the unseen setting (the held-out pairs never
-    reach training or validation) and evaluates each model on the test samples of the pairs it
+    """Trains the two variants per configuration and seed in the unseen setting (the held-out pairs
+    never reach training or validation) and evaluates each model on the test samples of the pairs it
     trained on ("seen"), of the held-out pairs ("unseen"), and on the corrupted suite of the seen
-    pairs. With --separate-seen a second model per variant is trained in the seen setting for the
-    "seen" and corrupted rows (the paper's protocol; twice the training time)."""
+    pairs; the baselines of geal.baselines (fitted on the unseen-setting training split) are scored
+    on the same samples. With --separate-seen a second model per variant and seed is trained in the
+    seen setting for the "seen" and corrupted rows (the paper's protocol; twice the training time)."""
+    from geal.baselines import fitted_baselines
     from geal.corrupt import write_suite
     from geal.data import open_dataset
     from geal.data.synth import generate
-    from geal.evaluate import evaluate_model
+    from geal.evaluate import evaluate_predictor
     from geal.predict import load_model
+    from geal.question_sensitivity import model_predictor
 
     work = args.work
+    seeds = list(dict.fromkeys(args.seeds))
     protocol = "separate" if args.separate_seen else "shared"
     results = {"configs": {}, "longer_factor": LONGER_FACTOR, "epochs_scale": args.epochs_scale, "protocol": protocol,
-               "arguments": {k: v for k, v in vars(args).items() if k != "out"}}
+               "seeds": seeds, "arguments": {k: v for k, v in vars(args).items() if k != "out"}}
     for name, run_config in run_configs(args.configs, args.epochs_scale, args.objects, args.val_samples, args.max_steps,
                                          json.loads(args.model_overrides)).items():
         data = run_config.data
@@ -164,29 +372,64 @@ def accuracy_part(args, log) -> dict:
         write_suite(data_root, suite, split="test", setting="seen", kinds=args.kinds, levels=args.levels,
                     progress=False)
         test = open_dataset(data_root, "test", setting="seen", training=False)
-        entry = {"config": run_config.to_dict(), "data": data_root, "variants": {}}
+        seen_filter = None if args.separate_seen else False  # a seen-setting model trained on every pair
+        splits = {"seen": pair_subset(test, seen_filter), "unseen": pair_subset(test, True)}
+        suite_sets = open_suite(suite, seen_filter, args.corrupt_samples)
+        # The clean reference of the corrupted rows: the same samples, uncorrupted (when the suite's
+        # sets list the seen split's samples in its order, as geal.corrupt.write_suite writes them).
+        clean_reference = spread_subset(splits["seen"], args.corrupt_samples)
+        if suite_sets and sample_keys(clean_reference) == sample_keys(suite_sets[0][2]):
+            splits["corrupt_clean"] = clean_reference
+        else:
+            log(f"{name}: the corrupted sets do not hold the seen split's samples in order; no matched clean reference")
+        entry = {"config": run_config.to_dict(), "data": data_root, "variants": {}, "baselines": {}}
+
+        # Baselines: deterministic, evaluated once (bootstrap CIs over samples only).
+        train_split = open_dataset(data_root, "train", setting="unseen", training=False)
+        for baseline, predictor in fitted_baselines(train_split).items():
+            run = evaluate_all(predictor, splits, suite_sets)
+            row = aggregate_runs([run])
+            row["question"] = question_figures(predictor, test)
+            entry["baselines"][baseline] = row
+            log(f"{name} baseline {baseline}: seen AUC {_pct(row['seen']['auc'])}, unseen AUC "
+                f"{_pct(row['unseen']['auc'])}, corrupt AUC {_pct(row['corrupt']['auc'])}")
+
         for variant in ("full", "3d_only"):
-            row = {}
             settings = ("unseen", "seen") if args.separate_seen else ("unseen",)
-            models = {}
+            runs, per_seed, questions = [], [], []
+            for seed in seeds:
+                models, seconds = {}, {}
+                for setting in settings:
+                    out_dir = os.path.join(work, name, f"{variant}-{setting}-seed{seed}")
+                    checkpoint, seconds[setting] = train_variant(run_config, variant, setting, out_dir, data_root,
+                                                                 log, seed=seed)
+                    models[setting] = load_model(checkpoint).model
+                seen_model = models.get("seen", models["unseen"])
+                run = evaluate_all(model_predictor(seen_model), {k: v for k, v in splits.items() if k != "unseen"},
+                                   suite_sets)
+                result = evaluate_predictor(model_predictor(models["unseen"]), splits["unseen"], batch_size=8,
+                                            progress=False, return_samples=True)
+                run["unseen"] = result["overall"]
+                run["unseen_per_affordance"] = result["per_affordance"]
+                run["samples"]["unseen"] = result["samples"]
+                question = question_figures(model_predictor(models["unseen"]), test)
+                runs.append(run)
+                questions.append(question)
+                per_seed.append({"seed": seed, **{f"train_seconds_{s}": seconds[s] for s in settings},
+                                 **{k: v for k, v in _strip_samples(run).items() if not k.endswith("_per_affordance")},
+                                 "question": question})
+                log(f"{name} {variant} seed {seed}: seen AUC {_pct(run['seen']['auc'])} aIoU "
+                    f"{_pct(run['seen']['aiou'])}, unseen AUC {_pct(run['unseen']['auc'])} aIoU "
+                    f"{_pct(run['unseen']['aiou'])}, corrupt AUC {_pct(run['corrupt']['auc'])} aIoU "
+                    f"{_pct(run['corrupt']['aiou'])}; question corr. {_frac(question.get('median_correlation'))}, own - other "
+                    f"AUC {_pct(question.get('own_minus_other'))}")
+                del models, seen_model
+            row = aggregate_runs(runs)
             for setting in settings:
-                out_dir = os.path.join(work, name, f"{variant}-{setting}")
-                checkpoint, seconds = train_variant(run_config, variant, setting, out_dir, data_root, log)
-                models[setting] = load_model(checkpoint).model
-                row[f"train_seconds_{setting}"] = seconds
-            seen_model = models.get("seen", models["unseen"])
-            seen_filter = None if args.separate_seen else False  # a seen-setting model trained on every pair
-            for split, model, held_out in (("seen", seen_model, seen_filter), ("unseen", models["unseen"], True)):
-                result = evaluate_model(model, pair_subset(test, held_out), batch_size=8, progress=False)
-                row[split] = result["overall"]
-                row[f"{split}_per_affordance"] = result["per_affordance"]
-                log(f"{name} {variant} {split}: aIoU {100 * result['overall']['aiou']:.1f} "
-                    f"({result['num_samples']} samples)")
-            corrupted = evaluate_suite(seen_model, suite, held_out=seen_filter, max_samples=args.corrupt_samples)
-            row["corrupt"] = corrupted["mean"]
-            row["corrupt_per_kind"] = corrupted["per_kind"]
-            row["corrupt_per_level"] = corrupted["per_level"]
-            log(f"{name} {variant} corrupt: aIoU {100 * (corrupted['mean']['aiou'] or 0):.1f}")
+                row[f"train_seconds_{setting}"] = sum(p[f"train_seconds_{setting}"] for p in per_seed) / len(per_seed)
+            row["seeds"] = seeds
+            row["question"] = question_summary(questions)
+            row["per_seed"] = per_seed
             entry["variants"][variant] = row
         results["configs"][name] = entry
     return results
@@ -225,23 +468,82 @@ def _pct(value):
     return "—" if value is None else f"{100 * value:.1f}"
 
 
+def _frac(value):
+    return "—" if value is None else f"{value:.3f}"
+
+
+def _interval(ci, percent: bool = True, bounds=(0.0, 1.0)) -> str:
+    """'low–high' of a {"mean","low","high","count"} CI, clipped to ``bounds`` (a Student-t interval
+    over few seeds can pass the metric's range); '—' when missing, 'n/a (1 run)' for one run."""
+    if not ci or ci.get("low") is None:
+        return "—"
+    if ci.get("count", 0) < 2:
+        return "n/a (1 run)"
+    scale = 100.0 if percent else 1.0
+    digits = 1 if percent else 3
+    low, high = max(bounds[0], ci["low"]), min(bounds[1], ci["high"])
+    return f"{scale * low:.{digits}f}–{scale * high:.{digits}f}"
+
+
+def _bar(ci, value: float):
+    """(below, above) in % of a CI around ``value`` (%), clipped to [0, 100]; None without a CI."""
+    if not ci or ci.get("low") is None:
+        return None
+    return max(0.0, value - 100 * max(0.0, ci["low"])), max(0.0, 100 * min(1.0, ci["high"]) - value)
+
+
+SPLIT_LABELS = {"corrupt_clean": "clean ref."}
+
+
+def _ci_of(row: dict, split: str, metric: str, kind: str):
+    return (row.get(f"{split}_ci") or {}).get(metric, {}).get(kind)
+
+
+BASELINE_LABELS = {"random": "random", "height": "height only", "class_height_prior": "class-height prior",
+                   "height_profile_prior": "height-profile prior"}
+
+
 def accuracy_markdown(accuracy: dict) -> str:
-    lines = ["## Full model vs 3D-only baseline on geal-synth", "",
+    seeds = accuracy.get("seeds") or []
+    lines = ["## Full model vs 3D-only vs question-blind baselines on geal-synth", "",
              "AUC and aIoU in %, SIM higher is better, MAE lower is better. seen: test samples of the pairs "
              "the model trained on; unseen: test samples of the held-out LASO-Unseen pairs (never in training "
              "or validation); corrupt: the seen-pair test samples under the corruption suite, mean over types "
-             "of each type's mean over its levels. train s: wall seconds of training (both stages).", "",
-             "| config | model | split | AUC | aIoU | SIM | MAE | train s |", "|---|---|---|---:|---:|---:|---:|---:|"]
+             "of each type's mean over its levels, on --corrupt-samples evenly spaced seen-pair test samples "
+             "(the same samples in every set); clean ref.: those same samples uncorrupted. GEAL rows are the mean over the seeds' models "
+             f"(seeds {', '.join(str(s) for s in seeds) or '?'}); **CI seeds**: 95% Student-t interval over the "
+             "seeds' means (geal.metrics.seed_ci); **CI samples**: 95% percentile bootstrap over test samples "
+             "(geal.metrics.bootstrap_ci, 2000 resamples), each sample's value first averaged over the seeds "
+             "(and, for corrupt, over every corrupted set of the suite), so the samples, not the seeds, are "
+             "resampled. Baselines (geal.baselines, fitted on the unseen-setting training split) are "
+             "deterministic: sample CIs only. Intervals are clipped to the metric's range. samples: test samples per seed (corrupt: per set). "
+             "train s: wall seconds of training per seed (both stages).", "",
+             "| config | model | split | AUC | AUC CI seeds | AUC CI samples | aIoU | aIoU CI seeds | aIoU CI samples "
+             "| SIM | MAE | samples | train s |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, entry in accuracy["configs"].items():
-        for variant, row in entry["variants"].items():
-            for split in ("seen", "unseen", "corrupt"):
-                m = row[split]
+        rows = [(variant, row, True) for variant, row in entry["variants"].items()]
+        rows += [(BASELINE_LABELS.get(b, b), row, False) for b, row in (entry.get("baselines") or {}).items()]
+        for label, row, trained_model in rows:
+            for split in ("seen", "unseen", "corrupt", "corrupt_clean"):
+                m = row.get(split)
+                if not m:
+                    continue
                 trained = row.get(f"train_seconds_{split}", row.get("train_seconds_unseen") if split == "seen" else None)
-                seconds = "" if split == "corrupt" or trained is None else f"{trained:.0f}"
-                sim = "—" if m["sim"] is None else f"{m['sim']:.3f}"
-                mae = "—" if m["mae"] is None else f"{m['mae']:.3f}"
-                lines.append(f"| {name} | {variant} | {split} | {_pct(m['auc'])} | {_pct(m['aiou'])} | {sim} | "
-                             f"{mae} | {seconds} |")
+                seconds = "" if split == "corrupt" or trained is None or not trained_model else f"{trained:.0f}"
+                if split == "corrupt":
+                    first = next(iter((row.get("corrupt_per_level") or {}).values()), {})
+                    count = next(iter(first.values()), {}).get("count", "") if first else ""
+                else:
+                    count = m.get("count", "")
+                cells = [name, f"**{label}**" if trained_model else label, SPLIT_LABELS.get(split, split)]
+                for metric in CI_METRICS:
+                    cells += [_pct(m[metric]),
+                              _interval(_ci_of(row, split, metric, "seeds")) if trained_model else "",
+                              _interval(_ci_of(row, split, metric, "samples"))]
+                cells += [_frac(m["sim"]), _frac(m["mae"]), str(count), seconds]
+                lines.append("| " + " | ".join(cells) + " |")
+    lines += question_markdown(accuracy)
     lines += ["", "What was run (per configuration):", ""]
     for name, entry in accuracy["configs"].items():
         config, run = entry["config"], entry.get("run", {})
@@ -252,18 +554,88 @@ def accuracy_markdown(accuracy: dict) -> str:
             f"{config['stage1']['epochs']} epochs, stage 2 {config['stage2']['epochs']} epochs, batch "
             f"{config['stage2']['batch_size']}, {'at most ' + str(steps) if steps else 'all'} steps per epoch, "
             f"{config['data']['max_val_samples'] or 'all'} validation samples per epoch; model section "
-            f"`{json.dumps(config['model'])}`; protocol {run.get('protocol', '?')}; corrupted sets: "
+            f"`{json.dumps(config['model'])}`; protocol {run.get('protocol', '?')}; seeds "
+            f"{', '.join(str(s) for s in run.get('seeds', [])) or '?'}; corrupted sets: "
             f"{len(arguments.get('kinds', []))} types x {len(arguments.get('levels', []))} levels, "
             f"{arguments.get('corrupt_samples') or 'all'} samples each.")
-    lines += ["", "### aIoU % per corruption type (mean over levels)", ""]
-    kinds = None
+    for metric, title in (("aiou", "aIoU"), ("auc", "AUC")):
+        lines += ["", f"### {title} % per corruption type (mean over levels; GEAL: mean over seeds)", "",
+                  "clean ref.: the same samples uncorrupted (the seen split where an older run did not record it).",
+                  ""]
+        kinds = None
+        for name, entry in accuracy["configs"].items():
+            rows = list(entry["variants"].items())
+            rows += [(BASELINE_LABELS.get(b, b), row) for b, row in (entry.get("baselines") or {}).items()]
+            for label, row in rows:
+                per_kind = row.get("corrupt_per_kind") or {}
+                if kinds is None:
+                    kinds = list(per_kind)
+                    lines += ["| config | model | clean ref. | " + " | ".join(kinds) + " |",
+                              "|---|---|---:|" + "---:|" * len(kinds)]
+                clean = (row.get("corrupt_clean") or row.get("seen") or {}).get(metric)
+                lines.append(f"| {name} | {label} | {_pct(clean)} | "
+                             + " | ".join(_pct(per_kind.get(k, {}).get(metric)) for k in kinds) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _question_cell(value, percent: bool) -> tuple:
+    """(mean, CI) cells of a question figure: a seed_ci dict (GEAL) or a plain number (a baseline)."""
+    if isinstance(value, dict):
+        mean = value.get("mean")
+        return (_pct(mean) if percent else _frac(mean)), _interval(value, percent, bounds=(-1.0, 1.0))
+    return (_pct(value) if percent else _frac(value)), ""
+
+
+def question_markdown(accuracy: dict) -> list:
+    """The question-conditioning table (geal.question_sensitivity on the seen-setting test split)."""
+    rows = []
     for name, entry in accuracy["configs"].items():
         for variant, row in entry["variants"].items():
-            if kinds is None:
-                kinds = list(row["corrupt_per_kind"])
-                lines += ["| config | model | " + " | ".join(kinds) + " |", "|---|---|" + "---:|" * len(kinds)]
-            lines.append(f"| {name} | {variant} | " + " | ".join(_pct(row["corrupt_per_kind"][k]["aiou"]) for k in kinds) + " |")
-    return "\n".join(lines) + "\n"
+            if "question" in row:
+                rows.append((name, f"**{variant}**", row["question"]))
+        for baseline, row in (entry.get("baselines") or {}).items():
+            if "question" in row:
+                rows.append((name, BASELINE_LABELS.get(baseline, baseline), row["question"]))
+    if not rows:
+        return []
+    lines = ["", "### Question conditioning", "",
+             "geal.question_sensitivity on the test objects (seen setting, every pair) that carry two or more "
+             "affordances, each asked its own questions: the median Pearson correlation between the score "
+             "maps of two different questions on one object (1 = the question is ignored), and the AUC of the "
+             "own question's map against that affordance's mask minus the mean AUC of the object's other "
+             "questions' maps against the same mask (0 = the question is worth nothing). GEAL: the model "
+             "trained in the unseen setting, mean over seeds with the 95% Student-t CI over seeds. Issue 10's "
+             "floor: median correlation <= 0.5 and own - other >= 10 AUC points.", "",
+             "| config | model | objects | median corr. | CI seeds | own AUC % | other AUC % | own − other | CI seeds |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, label, q in rows:
+        if q.get("error"):
+            lines.append(f"| {name} | {label} | 0 | — | | — | — | — | |")
+            continue
+        corr, corr_ci = _question_cell(q.get("median_correlation"), percent=False)
+        own, _ = _question_cell(q.get("own_auc"), percent=True)
+        other, _ = _question_cell(q.get("other_auc"), percent=True)
+        gap, gap_ci = _question_cell(q.get("own_minus_other"), percent=True)
+        lines.append(f"| {name} | {label} | {q.get('objects', '')} | {corr} | {corr_ci} | {own} | {other} | {gap} | "
+                     f"{gap_ci} |")
+    return lines
+
+
+def _error_bar(row: dict, split: str, metric: str, value: float):
+    """(below, above) in % of the CI drawn on a bar: the seeds' CI, or the samples' with one seed."""
+    ci = _ci_of(row, split, metric, "seeds")
+    if not ci or ci.get("count", 0) < 2:
+        ci = _ci_of(row, split, metric, "samples")
+    return _bar(ci, value) or (0.0, 0.0)
+
+
+BASELINE_STYLES = {"random": ("0.55", ":"), "height": ("tab:red", "--"), "class_height_prior": ("tab:purple", "--"),
+                   "height_profile_prior": ("tab:brown", "--")}
+VARIANT_COLOURS = {"full": "tab:blue", "3d_only": "tab:orange"}
+
+
+def _baseline_style(name: str):
+    return BASELINE_STYLES.get(name, ("0.3", "--"))
 
 
 def plot_accuracy(accuracy: dict, path: str) -> None:
@@ -275,48 +647,121 @@ def plot_accuracy(accuracy: dict, path: str) -> None:
 
     configs = list(accuracy["configs"])
     splits = ("seen", "unseen", "corrupt")
-    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for axis, metric in zip(axes, ("aiou", "auc")):
+    figure, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    for axis, metric in zip(axes, ("auc", "aiou")):
         width = 0.8 / (2 * len(configs))
         x = np.arange(len(splits))
+        top = 0.0
         for c, name in enumerate(configs):
+            entry = accuracy["configs"][name]
             for v, variant in enumerate(("full", "3d_only")):
-                row = accuracy["configs"][name]["variants"][variant]
+                row = entry["variants"].get(variant)
+                if row is None:
+                    continue
                 values = [100 * (row[s][metric] or 0.0) for s in splits]
+                errors = np.array([_error_bar(row, s, metric, values[i]) for i, s in enumerate(splits)]).T
                 offset = (2 * c + v - (2 * len(configs) - 1) / 2) * width
-                bars = axis.bar(x + offset, values, width, label=f"{variant} ({name})",
-                                color=plt.cm.tab20(2 * v + (1 if c else 0)))
-                axis.bar_label(bars, fmt="%.0f", fontsize=7)
+                bars = axis.bar(x + offset, values, width, yerr=errors if errors.any() else None, capsize=3,
+                                label=f"{variant} ({name})",
+                                color=plt.cm.tab20(2 * v + (1 if c else 0)), error_kw={"elinewidth": 1})
+                axis.bar_label(bars, fmt="%.0f", fontsize=7, label_type="center")
+                top = max(top, max(values[i] + errors[1][i] for i in range(len(splits))))
+            # Baselines: a line across this configuration's bars in each split group.
+            left = (2 * c - (2 * len(configs) - 1) / 2 - 0.5) * width
+            for baseline, row in (entry.get("baselines") or {}).items():
+                colour, style = _baseline_style(baseline)
+                for i, split in enumerate(splits):
+                    value = (row.get(split) or {}).get(metric)
+                    if value is None:
+                        continue
+                    axis.hlines(100 * value, x[i] + left, x[i] + left + 2 * width, colors=colour, linestyles=style,
+                                linewidth=2, label=(BASELINE_LABELS.get(baseline, baseline) + " (baseline)")
+                                if c == 0 and i == 0 else None)
+                    top = max(top, 100 * value)
         axis.set_xticks(x, splits)
-        axis.set_ylabel(f"{metric.upper() if metric == 'auc' else 'aIoU'} %")
-        axis.set_title(f"{'AUC' if metric == 'auc' else 'aIoU'} on geal-synth")
-    axes[0].legend(fontsize=8)
-    figure.tight_layout()
+        axis.set_ylim(0, min(105.0, max(10.0, top * 1.12)))
+        label = "AUC" if metric == "auc" else "aIoU"
+        axis.set_ylabel(f"{label} %")
+        axis.set_title(f"{label} on geal-synth: mean over seeds, 95% CI over seeds\n"
+                       "(over samples with one seed); lines: baselines", fontsize=10)
+    handles, labels = axes[0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, frameon=False)
+    figure.tight_layout(rect=(0, 0.06 + 0.035 * ((len(labels) - 1) // 4), 1, 1))
     figure.savefig(path, dpi=110)
     plt.close(figure)
 
 
 def plot_corruptions(accuracy: dict, path: str) -> None:
+    """One panel per configuration x metric (AUC, aIoU) x corruption type: GEAL's variants per level
+    with 95% CIs (over seeds; over samples with one seed), each variant's clean score on the same
+    samples (the seen split for older results) as a dotted horizontal line, and the baselines'
+    corrupted scores as dashed lines."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     configs = list(accuracy["configs"])
-    figure, axes = plt.subplots(1, len(configs), figsize=(6 * len(configs), 4), squeeze=False)
-    for axis, name in zip(axes[0], configs):
-        for variant, style in (("full", "-"), ("3d_only", "--")):
-            per_level = accuracy["configs"][name]["variants"][variant]["corrupt_per_level"]
-            for index, (kind, levels) in enumerate(per_level.items()):
+    kinds = []
+    for name in configs:
+        for row in accuracy["configs"][name]["variants"].values():
+            kinds += [k for k in row.get("corrupt_per_level", {}) if k not in kinds]
+    panels = [(name, metric) for name in configs for metric in ("auc", "aiou")]
+    all_levels = sorted({int(lv) for name in configs for row in accuracy["configs"][name]["variants"].values()
+                         for levels in row.get("corrupt_per_level", {}).values() for lv in levels})
+    columns = max(1, len(kinds))
+    figure, axes = plt.subplots(len(panels), columns, figsize=(max(9.0, 2.6 * columns + 0.5), 2.4 * len(panels) + 1.0),
+                                squeeze=False, sharex=True)
+    handles = {}
+    for r, (name, metric) in enumerate(panels):
+        entry = accuracy["configs"][name]
+        label = "AUC" if metric == "auc" else "aIoU"
+        for k, kind in enumerate(kinds):
+            axis = axes[r][k]
+            for variant, row in entry["variants"].items():
+                colour = VARIANT_COLOURS.get(variant, "tab:green")
+                levels = row.get("corrupt_per_level", {}).get(kind)
+                if not levels:
+                    continue
                 xs = sorted(int(lv) for lv in levels)
-                axis.plot(xs, [100 * levels[str(lv)]["aiou"] for lv in xs], style, marker="o", markersize=3,
-                          color=plt.cm.tab10(index), label=kind if variant == "full" else None)
-        axis.set_xticks([1, 2, 3, 4, 5])
-        axis.set_xlabel("severity level")
-        axis.set_ylabel("aIoU %")
-        axis.set_title(f"{name}: full (solid) vs 3D-only (dashed)")
-    axes[0][0].legend(fontsize=7)
-    figure.tight_layout()
+                ys = [100 * (levels[str(lv)][metric] or 0.0) for lv in xs]
+                below, above = [], []
+                for lv, y in zip(xs, ys):
+                    cis = (row.get("corrupt_per_level_ci") or {}).get(kind, {}).get(str(lv), {}).get(metric, {})
+                    ci = cis.get("seeds") if (cis.get("seeds") or {}).get("count", 0) >= 2 else cis.get("samples")
+                    low, high = _bar(ci, y) or (0.0, 0.0)
+                    below.append(low)
+                    above.append(high)
+                handle = axis.errorbar(xs, ys, yerr=[below, above] if any(below + above) else None, fmt="-o", markersize=3, capsize=2,
+                                       color=colour, linewidth=1.3)
+                handles.setdefault(f"{variant} (corrupted, 95% CI)", handle)
+                clean = (row.get("corrupt_clean") or row.get("seen") or {}).get(metric)
+                if clean is not None:
+                    handles.setdefault(f"{variant} clean ({'same samples' if 'corrupt_clean' in row else 'seen'})",
+                                       axis.axhline(100 * clean, color=colour, linestyle=":", linewidth=1.3))
+            for baseline, row in (entry.get("baselines") or {}).items():
+                levels = row.get("corrupt_per_level", {}).get(kind)
+                if not levels:
+                    continue
+                colour, _ = _baseline_style(baseline)
+                xs = sorted(int(lv) for lv in levels)
+                handle, = axis.plot(xs, [100 * (levels[str(lv)][metric] or 0.0) for lv in xs], "--", color=colour,
+                                    linewidth=1.0)
+                handles.setdefault(f"{BASELINE_LABELS.get(baseline, baseline)} (baseline, corrupted)", handle)
+            axis.set_xticks(all_levels or [1, 2, 3, 4, 5])
+            if all_levels:
+                axis.set_xlim(all_levels[0] - 0.3, all_levels[-1] + 0.3)
+            axis.tick_params(labelsize=7)
+            axis.set_title(f"{name}: {kind}", fontsize=8)
+            if k == 0:
+                axis.set_ylabel(f"{label} %", fontsize=8)
+            if r == len(panels) - 1:
+                axis.set_xlabel("severity level", fontsize=8)
+    figure.legend(list(handles.values()), list(handles), loc="lower center", ncol=4, fontsize=7, frameon=False)
+    figure.suptitle("Corrupted seen-pair test sets: GEAL (mean over seeds, 95% CI) against its clean score\n"
+                    "on the same samples (dotted) and the baselines (dashed)", fontsize=9)
+    figure.tight_layout(rect=(0, (0.35 + 0.18 * ((len(handles) - 1) // 4)) / figure.get_figheight(), 1,
+                              1 - 0.45 / figure.get_figheight()))
     figure.savefig(path, dpi=110)
     plt.close(figure)
 
@@ -367,7 +812,11 @@ def main(argv=None) -> int:
                         help="multiply every stage's epochs (to fit a time budget; reported in the JSON)")
     parser.add_argument("--kinds", nargs="+", default=None, help="corruption types (default: all 7)")
     parser.add_argument("--levels", nargs="+", type=int, default=[1, 2, 3, 4, 5])
-    parser.add_argument("--corrupt-samples", type=int, default=0, help="samples per corrupted set (0 = all)")
+    parser.add_argument("--corrupt-samples", type=int, default=64,
+                        help="samples per corrupted set (default %(default)s, the floor of issue 10; 0 = all)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
+                        help="training seeds (RunConfig.seed): each configuration and variant is trained once per "
+                             "seed, and the tables report the mean with 95%% CIs over seeds (default: 0 1 2)")
     parser.add_argument("--objects", type=int, default=0,
                         help="geal-synth objects of the quickstart configuration (0: the config's own)")
     parser.add_argument("--val-samples", type=int, default=16,
