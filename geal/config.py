@@ -82,6 +82,10 @@ class StageConfig:
         grad_clip: clip the gradient's global norm to this value (0 = no clipping).
         checkpoint_every_steps: also write last.pt every N optimisation steps (0 = once per epoch).
         max_steps_per_epoch: stop an epoch after this many steps (0 = the whole training split).
+        group_by_object: fill each batch with every sample of a few objects (all the questions asked
+            about one cloud side by side) instead of samples drawn independently. The gradient then
+            compares questions on the same shape, which is the signal a question-conditioned model
+            needs, and the 3D branch encodes each cloud once per batch.
     """
 
     epochs: int = 50
@@ -97,6 +101,7 @@ class StageConfig:
     grad_clip: float = 0.0
     checkpoint_every_steps: int = 0
     max_steps_per_epoch: int = 0
+    group_by_object: bool = False
 
 
 @dataclass

@@ -179,19 +179,56 @@ class EpochOrder:
     a run on K processes sees exactly the union of the single-process order split K ways.
     """
 
-    def __init__(self, dataset_size: int, batch_size: int, seed: int, info: DistInfo, shuffle: bool = True):
+    def __init__(self, dataset_size: int, batch_size: int, seed: int, info: DistInfo, shuffle: bool = True,
+                 groups: Optional[list] = None):
+        """
+        Args:
+            groups: optional lists of dataset indices that belong together (the samples of one
+                object, StageConfig.group_by_object): the order then shuffles whole groups and packs
+                them into batches of at most batch_size samples (a larger group is split), and the
+                ranks take every world_size-th batch.
+        """
         from torch.utils.data.distributed import DistributedSampler
 
         if dataset_size == 0:
             raise ValueError("the training split is empty")
         self.batch_size = batch_size
+        self.seed, self.info, self.shuffle = seed, info, shuffle
+        self.groups = None
+        if groups is not None:
+            self.groups = [list(g) for g in groups if len(g)]
+            if sorted(i for g in self.groups for i in g) != list(range(dataset_size)):
+                raise ValueError("groups must hold every training sample exactly once")
         self.sampler = DistributedSampler(range(dataset_size), num_replicas=info.world_size, rank=info.rank,
                                           shuffle=shuffle, seed=seed, drop_last=False)
 
     def batches(self, epoch: int) -> list[list[int]]:
+        if self.groups is not None:
+            return self._grouped_batches(epoch)
         self.sampler.set_epoch(epoch)
         order = list(iter(self.sampler))
         return [order[i:i + self.batch_size] for i in range(0, len(order), self.batch_size)]
+
+    def _grouped_batches(self, epoch: int) -> list[list[int]]:
+        order = list(range(len(self.groups)))
+        if self.shuffle:
+            generator = torch.Generator().manual_seed(self.seed + epoch)
+            order = torch.randperm(len(self.groups), generator=generator).tolist()
+        batches, current = [], []
+        for position, g in enumerate(order):
+            for index in self.groups[g]:
+                current.append(index)
+                if len(current) == self.batch_size:
+                    batches.append(current)
+                    current = []
+            # a batch holds whole objects where it can: close it when the next object would not fit
+            following = self.groups[order[position + 1]] if position + 1 < len(order) else []
+            if current and following and len(current) + len(following) > self.batch_size:
+                batches.append(current)
+                current = []
+        if current:
+            batches.append(current)
+        return batches[self.info.rank::self.info.world_size]
 
 
 def load_batch(dataset, indices: list[int], device: torch.device) -> dict:
@@ -591,7 +628,13 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
             if stage == 1:
                 target_cache = FeatureCache(cache_root, f"target2d-{model.config.image_size}", identity)
         runner = StageRunner(wrapped, stage, stage_cfg, cache, target_cache, info.device)
-        order = EpochOrder(len(train_set), stage_cfg.batch_size, run_config.seed, info)
+        groups = None
+        if stage_cfg.group_by_object:
+            by_shape: dict = {}
+            for index, entry in enumerate(train_set.entries):
+                by_shape.setdefault(entry[0], []).append(index)
+            groups = list(by_shape.values())
+        order = EpochOrder(len(train_set), stage_cfg.batch_size, run_config.seed, info, groups=groups)
 
         start_epoch, start_step = 0, 0
         best_metric, best_epoch = None, None

@@ -41,9 +41,14 @@ stage1:
   max_steps_per_epoch: 0
 
 stage2:
+  # lr 1e-4 (the paper's), not 5e-4: on the 3D-only quickstart model 5e-4 spiked the loss and ended
+  # at test AUC 64.5 against 69.9, and its maps were even more question-blind (median correlation
+  # between an object's questions 0.965 vs 0.943; benchmarks/results/question_conditioning_diagnosis.md).
+  # Batches of whole objects (every question of a cloud side by side), 8 samples.
   epochs: 6
-  batch_size: 4
-  lr: 5.0e-4
+  batch_size: 8
+  group_by_object: true
+  lr: 1.0e-4
   weight_decay: 1.0e-3
   text_encoder_lr: 0.0
   lr_step_size: 10

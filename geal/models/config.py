@@ -48,6 +48,9 @@ class GEALConfig:
         use_2d: build the 2D branch (False = the "3D only" ablation row).
         use_cam: build the consistency alignment module (needs use_2d).
         use_gafm: fuse the multi-level features with GAFM; False uses the last level only.
+        sentence_conditioning: also condition on the question's sentence embedding (the mean of
+            its token features): FiLM of the enhanced visual features and a decoder kernel
+            (geal.models.conditioning). False (default) is the paper's token-only conditioning.
         dropout: dropout inside attention/FFN blocks.
         lr, weight_decay, step_size, gamma, epochs, batch_size, consistency_weight: SPEC §4's
             training schedule, kept here so a config file holds every hyper-parameter.
@@ -99,6 +102,7 @@ class GEALConfig:
     use_2d: bool = True
     use_cam: bool = True
     use_gafm: bool = True
+    sentence_conditioning: bool = False
     dropout: float = 0.1
     # Training schedule (SPEC §4), consumed by the trainer.
     lr: float = 1e-4

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from geal.models.backbone2d import Backbone2D
 from geal.models.cam import CAM
+from geal.models.conditioning import FiLM, SentenceEmbedding
 from geal.models.config import GEALConfig
 from geal.models.decoder import DynamicKernelDecoder
 from geal.models.fusion import GAFM, TextVisualAlignment
@@ -55,7 +56,14 @@ class GEAL(nn.Module):
                                        c.mixer_token_hidden, c.mixer_channel_hidden, c.dropout)
 
         def decoder() -> DynamicKernelDecoder:
-            return DynamicKernelDecoder(D, c.decoder_heads, c.decoder_ffn_dim, c.decoder_layers, c.dropout)
+            return DynamicKernelDecoder(D, c.decoder_heads, c.decoder_ffn_dim, c.decoder_layers, c.dropout,
+                                        sentence_kernel=c.sentence_conditioning)
+
+        def sentence() -> tuple:
+            """(sentence embedding, FiLM) of one branch, or (None, None) for token-only conditioning."""
+            if not c.sentence_conditioning:
+                return None, None
+            return SentenceEmbedding(H, D), FiLM(D)
 
         # 3D branch.
         self.pointnet = PointNet2MSG(c)
@@ -66,6 +74,7 @@ class GEAL(nn.Module):
         self.gafm3d = GAFM(D, c.gafm_levels, c.gafm_min_noise) if c.use_gafm else None
         self.point_proj3d = nn.Linear(self.pointnet.out_dim, D)
         self.norm3d = nn.LayerNorm(D)
+        self.sentence3d, self.film3d = sentence()
         self.decoder3d = decoder()
         # 2D branch.
         self.backbone = None
@@ -76,6 +85,7 @@ class GEAL(nn.Module):
             self.level_norm2d = nn.LayerNorm(D)
             self.gafm2d = GAFM(D, c.gafm_levels, c.gafm_min_noise) if c.use_gafm else None
             self.align2d = alignment()
+            self.sentence2d, self.film2d = sentence()
             self.decoder2d = decoder()
         self.cam = CAM(self.pointnet.out_dim, D, c.cam_dims, c.cam_up_channels, c.image_size) if c.use_cam else None
         self._frozen: list[nn.Module] = []
@@ -86,12 +96,12 @@ class GEAL(nn.Module):
     def _branch_modules(self, which: str) -> list[nn.Module]:
         if which == "3d":
             mods = [self.pointnet, self.text_proj3d, self.level_proj3d, self.align3d, self.point_proj3d,
-                    self.norm3d, self.decoder3d, self.gafm3d]
+                    self.norm3d, self.sentence3d, self.film3d, self.decoder3d, self.gafm3d]
         else:
             if not self.config.use_2d:
                 return []
             mods = [self.text_proj2d, self.level_proj2d, self.level_norm2d, self.gafm2d, self.align2d,
-                    self.decoder2d]
+                    self.sentence2d, self.film2d, self.decoder2d]
         return [m for m in mods if m is not None]
 
     def set_stage(self, stage: int) -> list[nn.Parameter]:
@@ -246,7 +256,7 @@ class GEAL(nn.Module):
         hidden, mask = self.text_encoder.encode_hidden(questions)
         text = self.text_proj3d(hidden.to(points.device), mask.to(points.device))
         mask = mask.to(points.device)
-        pn = self.pointnet(points)
+        pn = self._pointnet_once_per_cloud(points)
         levels = []
         for (xyz, feat), proj, align in zip(pn["levels"], self.level_proj3d, self.align3d):
             aligned = align(text, mask, proj(feat))  # alignment per scale, [B, S_l, D]
@@ -256,8 +266,26 @@ class GEAL(nn.Module):
         else:
             fused, weights = levels[-1], None
         enhanced = self.norm3d(self.point_proj3d(pn["point_features"]) + fused)
-        logits = self.decoder3d(text, mask, enhanced)
+        sentence = None
+        if self.sentence3d is not None:
+            sentence = self.sentence3d(hidden.to(points.device), mask)
+            enhanced = self.film3d(enhanced, sentence)
+        logits = self.decoder3d(text, mask, enhanced, sentence)
         return torch.sigmoid(logits), pn["point_features"], weights
+
+    def _pointnet_once_per_cloud(self, points: Tensor) -> dict:
+        """PointNet++ on the distinct clouds of the batch only, its outputs gathered back per sample.
+
+        A batch grouped by object (StageConfig.group_by_object) asks several questions about each
+        cloud; the question-free PointNet++ then runs once per cloud. (In training mode BatchNorm's
+        statistics are taken over the distinct clouds, each counted once.)
+        """
+        unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
+        if unique.shape[0] == points.shape[0]:
+            return self.pointnet(points)
+        pn = self.pointnet(unique.reshape(-1, *points.shape[1:]))
+        return {"levels": [(xyz[inverse], feat[inverse]) for xyz, feat in pn["levels"]],
+                "point_features": pn["point_features"][inverse]}
 
     def _fuse_2d(self, feats: Sequence[Tensor], B: int):
         V = self.config.num_views
@@ -300,7 +328,11 @@ class GEAL(nn.Module):
         text = self.text_proj2d(hidden, mask)
         visual = grid.flatten(2).transpose(1, 2)  # [B*V, s*s, D]
         aligned = self.align2d(text, mask, visual)
-        logits = self.decoder2d(text, mask, aligned)  # [B*V, s*s]
+        sentence = None
+        if self.sentence2d is not None:
+            sentence = self.sentence2d(hidden, mask)
+            aligned = self.film2d(aligned, sentence)
+        logits = self.decoder2d(text, mask, aligned, sentence)  # [B*V, s*s]
         logits = logits.reshape(-1, 1, grid.shape[-2], grid.shape[-1])
         logits = F.interpolate(logits, size=(S, S), mode="bilinear", align_corners=False)
         return torch.sigmoid(logits).reshape(B, V, S, S)

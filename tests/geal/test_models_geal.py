@@ -172,6 +172,58 @@ def test_a_few_steps_reduce_the_loss():
     assert min(history[-3:]) < 0.7 * history[0], history
 
 
+def test_sentence_conditioning_starts_neutral_and_learns_to_split_questions():
+    """The FiLM and the sentence kernel start at zero (the model starts as the token-only one), and a
+    few steps on one cloud with two questions and two opposite targets teach the model to give the
+    two questions different maps (the token-only model, trained the same way, as a reference)."""
+    from geal.models.decoder import DynamicKernelDecoder
+
+    pts = cloud(B=1).expand(2, -1, -1).contiguous()
+    questions = ["Where would you grasp this mug?", "Where can this mug hold things?"]
+    target = torch.stack([(pts[0, :, 1] > 0.3).float(), (pts[0, :, 1] < -0.3).float()])
+    gaps = {}
+    for conditioned in (True, False):
+        torch.manual_seed(0)
+        m = GEAL(tiny_config(use_2d=False, use_cam=False, sentence_conditioning=conditioned))
+        assert (m.sentence3d is not None) == conditioned and (m.film3d is not None) == conditioned
+        if conditioned:
+            assert float(m.decoder3d.sentence_kernel.weight.abs().sum()) == 0.0
+            assert float(m.film3d.to_scale_shift.weight.abs().sum()) == 0.0
+        opt = torch.optim.Adam(m.set_stage(2), lr=1e-3)
+        m.train()
+        for _ in range(25):
+            opt.zero_grad()
+            losses.affordance_loss(m(pts, questions, ["mug", "mug"])["score3d"], target).backward()
+            if conditioned:  # the sentence path is trained in stage 2
+                for module in (m.sentence3d, m.film3d, m.decoder3d.sentence_kernel):
+                    assert all(p.grad is not None for p in module.parameters())
+            opt.step()
+        m.eval()
+        with torch.no_grad():
+            score = m(pts, questions, ["mug", "mug"])["score3d"]
+        gaps[conditioned] = float((score[0] - score[1]).abs().mean())
+    assert gaps[True] > 0.5, gaps
+    decoder = DynamicKernelDecoder(32, 4, 64, 1, 0.0, sentence_kernel=True)
+    with pytest.raises(ValueError, match="sentence"):
+        decoder(torch.randn(1, 3, 32), torch.ones(1, 3, dtype=torch.bool), torch.randn(1, 5, 32))
+
+
+def test_a_cloud_asked_several_questions_is_encoded_once_with_the_same_scores():
+    torch.manual_seed(0)
+    m = GEAL(tiny_config(use_2d=False, use_cam=False)).eval()
+    pts = cloud(B=2)
+    batch = torch.stack([pts[0], pts[1], pts[0]])  # cloud 0 asked two questions
+    questions = [QUESTIONS[0], QUESTIONS[1], QUESTIONS[1]]
+    calls = []
+    hook = m.pointnet.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    with torch.no_grad():
+        together = m(batch, questions, ["mug"] * 3)["score3d"]
+        apart = torch.cat([m(batch[i:i + 1], questions[i:i + 1], ["mug"])["score3d"] for i in range(3)])
+    hook.remove()
+    assert calls[0] == 2  # two distinct clouds in the batch of three
+    assert torch.allclose(together, apart, atol=1e-5)
+
+
 def test_ablations_build_what_they_say():
     m = GEAL(tiny_config(use_2d=False, use_cam=False, use_gafm=False))
     assert m.backbone is None and m.cam is None and m.gafm3d is None

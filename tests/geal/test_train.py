@@ -203,3 +203,23 @@ def test_cli_train_on_an_empty_folder_leaves_no_empty_run_folder(capsys, tmp_pat
     (out / "notes.txt").write_text("mine")
     assert cli.main(["train", "--stage", "1", "--config", "quickstart", "--data", str(empty), "--out", str(out)]) == 2
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_grouped_epoch_order_keeps_objects_together_and_covers_every_sample():
+    from geal.train import DistInfo, EpochOrder
+
+    groups = [[0, 1, 2], [3, 4], [5], [6, 7, 8, 9], [10, 11, 12, 13, 14]]  # the last is bigger than a batch
+    single = DistInfo(rank=0, world_size=1, local_rank=0, device=torch.device("cpu"))
+    order = EpochOrder(15, 4, seed=1, info=single, groups=groups)
+    batches = order.batches(0)
+    assert sorted(i for b in batches for i in b) == list(range(15))
+    assert all(1 <= len(b) <= 4 for b in batches)
+    for group in groups[:4]:  # every group that fits a batch lies in one batch
+        assert sum(bool(set(group) & set(b)) for b in batches) == 1, (group, batches)
+    assert order.batches(0) == batches and order.batches(1) != batches  # a function of the epoch
+    # two ranks split the same batches between them
+    ranks = [EpochOrder(15, 4, 1, DistInfo(rank=r, world_size=2, local_rank=r, device=torch.device("cpu")),
+                        groups=groups).batches(0) for r in (0, 1)]
+    assert sorted(ranks[0] + ranks[1]) == sorted(batches)
+    with pytest.raises(ValueError, match="exactly once"):
+        EpochOrder(15, 4, 1, single, groups=groups[:-1])
