@@ -253,14 +253,17 @@ def _count(number: int, noun: str) -> str:
     return f"{number} {noun}{'' if number == 1 else 's'}"
 
 
-def overall_row(name: str, entry: dict, count=None) -> str:
-    def pct(v):
-        return "—" if v is None else f"{100 * v:.1f}"
+def ci_row(split: str, name: str, result: dict) -> str:
+    """One report row with the bootstrap CI of the AUC (``result`` from evaluate_* with
+    return_samples=True)."""
+    from geal.metrics import bootstrap_ci
 
-    def frac(v):
-        return "—" if v is None else f"{v:.3f}"
-    return (f"| {name} | {entry.get('count', count) if count is None else count} | {pct(entry['auc'])} | "
-            f"{pct(entry['aiou'])} | {frac(entry['sim'])} | {frac(entry['mae'])} |")
+    entry = result["overall"]
+    ci = bootstrap_ci(result.get("samples", {}).get("auc", []))
+    band = "—" if ci["low"] is None else f"{100 * ci['low']:.1f} – {100 * ci['high']:.1f}"
+    auc = "—" if entry["auc"] is None else f"{100 * entry['auc']:.1f}"
+    return (f"| {split} | {name} | {entry['count']} | {auc} | {band} | {100 * entry['aiou']:.1f} | "
+            f"{entry['sim']:.3f} | {entry['mae']:.3f} |")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -281,6 +284,7 @@ def run(args) -> int:
     from geal.data import open_dataset
     from geal.atomic import atomic_write
     from geal.evaluate import corruption_markdown, evaluate_model, results_markdown, write_results
+    from geal.question_sensitivity import sensitivity_markdown
     from geal.train import derived_seed, ensure_synth, seed_everything, stage_dir, train_stage
 
     start, cpu_start = time.time(), time.process_time()
@@ -348,9 +352,23 @@ def run(args) -> int:
     # 4. evaluation of the best stage-2 checkpoint (selected on validation)
     began = time.time()
     model, _ = load_for_inference(results[2].best_path)
-    seen = evaluate_model(model, seen_test, max_samples=limit, progress=progress, desc="seen")
-    unseen = (evaluate_model(model, unseen_test, max_samples=limit, progress=progress, desc="unseen")
+    seen = evaluate_model(model, seen_test, max_samples=limit, progress=progress, desc="seen", return_samples=True)
+    unseen = (evaluate_model(model, unseen_test, max_samples=limit, progress=progress, desc="unseen",
+                             return_samples=True)
               if len(unseen_test) else None)
+    # Question-blind baselines on the same samples (the priors fitted on the training split only),
+    # and whether the model reads its question at all (geal.question_sensitivity).
+    from geal.baselines import fitted_baselines
+    from geal.evaluate import evaluate_predictor
+    from geal.question_sensitivity import model_predictor, question_sensitivity
+
+    predictors = fitted_baselines(open_dataset(data_root, "train", setting="unseen", training=False))
+    baselines = {name: {split: evaluate_predictor(predictor, dataset, max_samples=limit, progress=False,
+                                                  return_samples=True)
+                        for split, dataset in (("seen", seen_test), ("unseen", unseen_test)) if len(dataset)}
+                 for name, predictor in predictors.items()}
+    conditioning = question_sensitivity(model_predictor(model),
+                                        open_dataset(data_root, "test", setting="seen", training=False))
     phase("evaluate seen / unseen", began)
 
     began = time.time()
@@ -369,6 +387,10 @@ def run(args) -> int:
     if unseen is not None:
         write_results(results_dir, "unseen", unseen, results_markdown(unseen, "Unseen (held-out pairs)"))
     write_results(results_dir, "corruptions", corruptions, corruption_markdown(corruptions))
+    with atomic_write(os.path.join(results_dir, "baselines.json"), "w", encoding="utf-8") as handle:
+        json.dump(baselines, handle, indent=2)
+    with atomic_write(os.path.join(results_dir, "question_conditioning.json"), "w", encoding="utf-8") as handle:
+        json.dump(conditioning, handle, indent=2)
     pictures = []
     try:  # per-class / per-affordance / per-corruption heatmaps (geal.pictures via geal.evaluate)
         from geal.evaluate import write_corruption_picture, write_result_pictures
@@ -403,12 +425,25 @@ def run(args) -> int:
         f"Samples: train {train_size}, validation {val_size}, seen test {len(seen_test)}, "
         f"unseen test {len(unseen_test)}.", "",
         "## Does it learn?", "",
-        "| model (seen test) | samples | AUC % | aIoU % | SIM | MAE |", "|---|---:|---:|---:|---:|---:|",
-        overall_row("untrained (initial weights)", baseline["overall"]),
-        overall_row("trained (best stage 2)", seen["overall"]),
+        "The trained model next to baselines that learn no shape and read no question (`geal.baselines`): "
+        "random scores, the point's height, the class's mean training label by height (*class-height "
+        "prior*), and the affordance's mean training label by height (*height-profile prior*: it knows "
+        "the question's affordance but not the shape). Both priors are fitted on the training split. "
+        "AUC 95% CI: percentile bootstrap over the test samples.", "",
+        "| split | predictor | samples | AUC % | AUC 95% CI | aIoU % | SIM | MAE |",
+        "|---|---|---:|---:|---|---:|---:|---:|",
     ]
-    if unseen is not None:
-        lines.append(overall_row("trained, unseen pairs", unseen["overall"]))
+    for split, result in (("seen", seen), ("unseen", unseen)):
+        if result is None:
+            continue
+        lines.append(ci_row(split, "**GEAL (best stage 2)**", result))
+        for name in baselines:
+            lines.append(ci_row(split, f"baseline: {name.replace('_', ' ')}", baselines[name][split]))
+    lines.append(ci_row("seen", "untrained (initial weights)", baseline))
+    lines += ["", "## Does it read the question?", "",
+              "On the test objects that carry several affordances, the model is asked each of the object's "
+              "own questions; a question-blind model gives one map per object (correlation 1, gap 0).", "",
+              sensitivity_markdown(conditioning, "Question conditioning, trained model")]
     lines += ["", "![loss curves](loss_curves.png)", "", "## Predictions", "",
               "Per-point scores (viridis, 0 to 1) next to the ground truth; front (x-y) and side (z-y) projections.",
               "", "![heatmaps](heatmaps.png)", "",

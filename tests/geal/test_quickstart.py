@@ -37,8 +37,14 @@ def test_quickstart_end_to_end_on_a_tiny_configuration(tmp_path, capsys):
                      "--max-eval-samples", "2", "--max-corrupt-samples", "1", "--no-progress"])
     assert code == 0, capsys.readouterr().err
     report = (out / "report.md").read_text()
-    for heading in ("Does it learn?", "untrained", "Seen (trained pairs)", "Corruption suite", "Wall time"):
+    for heading in ("Does it learn?", "untrained", "Seen (trained pairs)", "Corruption suite", "Wall time",
+                    "Does it read the question?", "baseline: height profile prior", "AUC 95% CI"):
         assert heading in report
+    baselines = json.loads((out / "results" / "baselines.json").read_text())
+    assert set(baselines) == {"random", "height", "class_height_prior", "height_profile_prior"}
+    assert baselines["height"]["seen"]["num_samples"] == 2
+    conditioning = json.loads((out / "results" / "question_conditioning.json").read_text())
+    assert -1.0 <= conditioning["median_correlation"] <= 1.0 and conditioning["objects"] >= 1
     for picture in ("loss_curves.png", "heatmaps.png"):
         assert (out / picture).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"]({picture})" in report
