@@ -31,6 +31,7 @@ std::tuple<at::Tensor, at::Tensor> intersect_tiles(const at::Tensor& means2d_in,
   TORCH_CHECK(N < (int64_t(1) << 31), "at most 2^31 - 1 Gaussians per scene, got ", N);
   TORCH_CHECK(width > 0 && height > 0, "width and height must be positive, got ", width, "x", height);
   TORCH_CHECK(tile_size == 8 || tile_size == 16 || tile_size == 32, "tile_size must be 8, 16 or 32, got ", tile_size);
+  check_output_size(I, width, height, 2);  // the smallest render's (1 channel + alpha), before the tile tables
   const at::Tensor means2d = means2d_in.contiguous(), conics = conics_in.contiguous();
   const at::Tensor opacities = opacities_in.contiguous(), depths = depths_in.contiguous();
   const at::Tensor radii = radii_in.contiguous();

@@ -67,7 +67,12 @@ pybind11::dict build_info() {
 #else
   info["compiler"] = std::string("unknown");
 #endif
+  // The compile flags setup.py passed (Python's own, then the extension's); a build without them
+  // (another build system) falls back to what the predefined macros reveal.
   std::string flags;
+#if defined(GEAL_SPLAT_BUILD_FLAGS)
+  flags = GEAL_SPLAT_BUILD_FLAGS;
+#else
 #if defined(__OPTIMIZE__)
   flags += "-O3";
 #endif
@@ -76,6 +81,9 @@ pybind11::dict build_info() {
 #endif
 #if defined(_OPENMP)
   flags += " -fopenmp";
+#endif
+#endif
+#if defined(_OPENMP)
   info["openmp"] = true;
   info["openmp_version"] = int(_OPENMP);
 #else
@@ -94,4 +102,9 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("build_info", &geal_splat::build_info, "Compiler, flags, OpenMP, SIMD level and thread count of this build.");
   // Eager-mode input validation (not an op: rasterization() skips it under torch.compile).
   m.def("all_finite", &geal_splat::all_finite, "Whether a float32/float64 CPU tensor has no NaN or Inf.");
+  m.def("first_bad_covariance", static_cast<int64_t (*)(const at::Tensor&)>(&geal_splat::first_bad_covariance),
+        "Flat index of the first [..., 3, 3] matrix that is not symmetric positive semi-definite within the "
+        "tolerance, or -1.");
+  m.attr("COVARIANCE_TOLERANCE") = geal_splat::kCovarianceTolerance;
+  m.attr("MAX_OUTPUT_ELEMENTS") = geal_splat::kMaxOutputElements;
 }

@@ -39,6 +39,7 @@ Checked check_projection_inputs(const at::Tensor& means, const c10::optional<at:
     check_shape(*covars, "covars", {S, N, 3, 3});
     r.covars = covars->contiguous();
     check_finite(r.covars, "covars");
+    check_covariances(r.covars, "covars");
   } else {
     TORCH_CHECK(quats.has_value() && quats->defined() && scales.has_value() && scales->defined(),
                 "give quats and scales, or covars");

@@ -77,6 +77,7 @@ Checked check_raster_inputs(const at::Tensor& means2d, const at::Tensor& conics,
   r.Jo = opacities.size(0);
   TORCH_CHECK(width > 0 && height > 0, "width and height must be positive, got ", width, "x", height);
   TORCH_CHECK(tile_size == 8 || tile_size == 16 || tile_size == 32, "tile_size must be 8, 16 or 32, got ", tile_size);
+  check_output_size(r.I, width, height, 2);  // the smallest render (1 channel + alpha)
   const int64_t tx = (width + tile_size - 1) / tile_size, ty = (height + tile_size - 1) / tile_size;
   TORCH_CHECK(tile_offsets.device().is_cpu() && tile_offsets.scalar_type() == at::kLong,
               "tile_offsets must be a CPU int64 tensor");
@@ -123,6 +124,7 @@ cpu::RasterArgs<T> make_args(const Checked& c, int64_t width, int64_t height, in
   a.colors = c.colors.defined() ? c.colors.data_ptr<T>() : nullptr;
   a.opacities = c.opacities.data_ptr<T>();
   a.depths = c.depths.defined() ? c.depths.data_ptr<T>() : nullptr;
+  a.depth_channel = c.depths.defined();  // also when N == 0 (an empty tensor's data pointer may be null)
   a.expected_depth = expected_depth;
   a.backgrounds = c.backgrounds.defined() ? c.backgrounds.data_ptr<T>() : nullptr;
   a.tile_offsets = c.tile_offsets.data_ptr<int64_t>();
@@ -142,6 +144,7 @@ RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor
   const Checked c = check_raster_inputs(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
                                         width, height, tile_size, true);
   TORCH_CHECK(topk >= 0, "topk must be >= 0, got ", topk);
+  check_output_size(c.I, width, height, c.out_channels() + 1 + 2 * topk);
   auto opts = c.means2d.options();
   at::Tensor out_colors = empty_large({c.I, height, width, c.out_channels()}, opts);
   at::Tensor out_alphas = at::empty({c.I, height, width, 1}, opts);

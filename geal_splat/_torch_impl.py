@@ -35,6 +35,9 @@ ED_MIN_ALPHA = 1e-10  # expected depth divides by max(alpha, 1e-10)
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
 
+# covars are accepted when symmetric positive semi-definite within this relative tolerance.
+COVARIANCE_TOLERANCE = 1e-5
+
 # Upper bound on elements of one [pixels, Gaussians] intermediate; the chunk size follows from it.
 _CHUNK_ELEMENTS = 1 << 21
 
@@ -43,13 +46,15 @@ def quat_scale_to_covariance(quats: Tensor, scales: Tensor) -> Tensor:
     """Σ3D = R S Sᵀ Rᵀ from quaternions (w, x, y, z; normalised here) and per-axis scales.
 
     Args:
-        quats: Tensor  # [..., N, 4] (w, x, y, z), any non-zero norm
+        quats: Tensor  # [..., N, 4] (w, x, y, z), any norm (zero: the identity rotation)
         scales: Tensor  # [..., N, 3]
 
     Returns:
         Tensor  # [..., N, 3, 3] symmetric covariance
     """
-    q = quats / quats.norm(dim=-1, keepdim=True)
+    # A zero quaternion stays zero (as gsplat's normalise leaves it), which makes R the identity.
+    norm = quats.norm(dim=-1, keepdim=True)
+    q = torch.where(norm > 0, quats / torch.where(norm > 0, norm, torch.ones_like(norm)), torch.zeros_like(quats))
     w, x, y, z = q.unbind(-1)
     rot = torch.stack(
         [
@@ -61,6 +66,31 @@ def quat_scale_to_covariance(quats: Tensor, scales: Tensor) -> Tensor:
     ).reshape(q.shape[:-1] + (3, 3))
     m = rot * scales[..., None, :]  # R S: column k of R scaled by s_k
     return m @ m.transpose(-1, -2)
+
+
+def bad_covariances(covars: Tensor, tol: float = None) -> Tensor:
+    """Which [..., 3, 3] matrices are not symmetric positive semi-definite within a relative tolerance.
+
+    SPEC-style rule shared with the kernel (implemented separately there): with s the largest
+    |diagonal| of a matrix, the off-diagonal pairs differ by at most tol·s, and the symmetrised
+    matrix has every principal minor of order k (diagonal, 2x2 minors, determinant) >= −tol·s^k.
+
+    Returns:
+        Tensor  # [...] bool, True where the matrix is rejected
+    """
+    tol = COVARIANCE_TOLERANCE if tol is None else tol
+    m = covars.detach().double()
+    s = m.diagonal(dim1=-2, dim2=-1).abs().amax(-1)
+    ts = tol * s
+    asym = (m - m.transpose(-1, -2)).abs().amax((-1, -2))
+    sym = 0.5 * (m + m.transpose(-1, -2))
+    diag = sym.diagonal(dim1=-2, dim2=-1)
+    minors2 = torch.stack([sym[..., 0, 0] * sym[..., 1, 1] - sym[..., 0, 1] ** 2,
+                           sym[..., 0, 0] * sym[..., 2, 2] - sym[..., 0, 2] ** 2,
+                           sym[..., 1, 1] * sym[..., 2, 2] - sym[..., 1, 2] ** 2], dim=-1)
+    ok = (asym <= ts) & (diag >= -ts[..., None]).all(-1) & (minors2 >= -(ts * s)[..., None]).all(-1)
+    ok &= torch.linalg.det(sym) >= -ts * s * s
+    return ~ok
 
 
 def project_gaussians(
@@ -76,7 +106,8 @@ def project_gaussians(
 ) -> dict:
     """EWA projection of 3D Gaussians into every camera (SPEC §2), densely and differentiably.
 
-    Culled Gaussians (tz outside [near, far] or det(Σ2D) ≤ 0) get ``valid`` False, radius 0 and
+    Culled Gaussians (tz outside [near, far], det(Σ2D) ≤ 0, or det, conic or 2D mean overflowing
+    the dtype) get ``valid`` False, radius 0 and
     zero means2d / conics; their computations use safe placeholder values so no NaN reaches autograd.
 
     Args:
@@ -125,12 +156,20 @@ def project_gaussians(
     b = 0.5 * (cov2d[..., 0, 1] + cov2d[..., 1, 0])
     c = cov2d[..., 1, 1] + eps2d
     det = a * c - b * b
-    valid = depth_ok & (det > 0)
-    det_safe = torch.where(valid, det, torch.ones_like(det))
-    conics = torch.stack([c / det_safe, -b / det_safe, a / det_safe], dim=-1)
-    conics = torch.where(valid[..., None], conics, torch.zeros_like(conics))
-
     means2d = torch.stack([fx * tx / tz_safe + cx, fy * ty / tz_safe + cy], dim=-1)
+    # SPEC §2 culls det <= 0; a footprint that overflows the dtype (det, conic or 2D mean not finite,
+    # e.g. eps2d = 1e30 or a focal length of 1e13 in float32) is culled too, as the kernel does.
+    with torch.no_grad():
+        finite = torch.isfinite(det) & torch.isfinite(means2d).all(-1)
+        finite &= torch.isfinite(torch.stack([c / det, -b / det, a / det], dim=-1)).all(-1)
+    valid = depth_ok & (det > 0) & finite
+    # The conic through a matrix inverse: its backward, -Q G Q, stays finite where the conic is,
+    # while differentiating c / det goes through 1 / det^2 (Inf in float32 for tiny footprints).
+    eye = torch.eye(2, dtype=a.dtype).expand(a.shape + (2, 2))
+    cov_safe = torch.where(valid[..., None, None], torch.stack([a, b, b, c], dim=-1).reshape(a.shape + (2, 2)), eye)
+    inv = torch.linalg.inv(cov_safe)
+    conics = torch.stack([inv[..., 0, 0], inv[..., 0, 1], inv[..., 1, 1]], dim=-1)
+    conics = torch.where(valid[..., None], conics, torch.zeros_like(conics))
     means2d = torch.where(valid[..., None], means2d, torch.zeros_like(means2d))
 
     with torch.no_grad():
@@ -233,7 +272,8 @@ def composite_dense(
     dtype = means2d.dtype
     if opacities.dim() == means2d.dim() - 2:  # shared by cameras: [..., N] -> [..., C, N]
         opacities = opacities.unsqueeze(-2).expand(lead + (n_gauss,))
-    flat = lambda x, tail: x.reshape((-1,) + tail)  # noqa: E731
+    n_img = math.prod(lead)
+    flat = lambda x, tail: x.reshape((n_img,) + tail)  # noqa: E731  (not -1: ambiguous when N = 0)
     m2d, con, dep, val = flat(means2d, (n_gauss, 2)), flat(conics, (n_gauss, 3)), flat(depths, (n_gauss,)), flat(valid, (n_gauss,))
     opa, feat = flat(opacities, (n_gauss,)), flat(features, (n_gauss, n_chan))
     bg = None if backgrounds is None else flat(backgrounds, (n_chan,))
@@ -351,6 +391,11 @@ def rasterization(
         covars = quat_scale_to_covariance(quats, scales)
     else:
         _check(covars.shape == batch + (n_gauss, 3, 3), f"covars must be {tuple(batch + (n_gauss, 3, 3))}, got {tuple(covars.shape)}")
+        bad = bad_covariances(covars).reshape(-1)
+        if bad.any():
+            raise ValueError(f"covars must hold symmetric positive semi-definite 3x3 matrices (relative tolerance "
+                             f"{COVARIANCE_TOLERANCE:g}); matrix {int(bad.nonzero()[0, 0])} (flat index over the "
+                             f"leading dims) is not")
     if colors.dim() == means.dim():
         _check(colors.shape[:-1] == batch + (n_gauss,), f"colors must be [..., N, D] or [..., C, N, D], got {tuple(colors.shape)}")
         colors = colors.unsqueeze(-3).expand(batch + (n_cam,) + colors.shape[-2:])

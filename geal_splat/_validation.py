@@ -68,6 +68,38 @@ def check_float(x, name: str) -> float:
     return float(x)
 
 
+# Largest render (render + alphas + top-K ids and weights, all images): 2^31 elements, as the C++ drivers.
+MAX_OUTPUT_ELEMENTS = _C.MAX_OUTPUT_ELEMENTS
+COVARIANCE_TOLERANCE = _C.COVARIANCE_TOLERANCE
+
+
+def render_channels(render_mode: str, D: int) -> int:
+    """Channels of a render: D, 1 (depth modes) or D + 1 (colours and depth)."""
+    return {"RGB": D, "D": 1, "ED": 1}.get(render_mode, D + 1)
+
+
+def check_output_size(images: int, width: int, height: int, channels: int, topk: int) -> None:
+    """Refuses, before anything is allocated, a render whose outputs would exceed MAX_OUTPUT_ELEMENTS."""
+    per_pixel = channels + 1 + 2 * topk
+    n = images * height * width * per_pixel
+    if n > MAX_OUTPUT_ELEMENTS:
+        raise ValueError(f"output too large: {images} images x {height} x {width} pixels x {per_pixel} values "
+                         f"(render channels {channels} + alpha 1 + 2 x topk {topk}) = {n:,} elements "
+                         f"({n * 4 / 2**30:.1f} GiB as float32), more than the limit of 2^31 = "
+                         f"{MAX_OUTPUT_ELEMENTS:,}; lower width, height, topk, the channels or the batch")
+
+
+def check_covariances(x: Tensor, name: str) -> None:
+    """Symmetric positive semi-definite within COVARIANCE_TOLERANCE (eager only, like check_finite)."""
+    if torch.compiler.is_compiling() or x.numel() == 0:
+        return
+    bad = _C.first_bad_covariance(x.detach())
+    if bad >= 0:
+        m = x.detach().reshape(-1, 3, 3)[bad].tolist()
+        raise ValueError(f"{name} must hold symmetric positive semi-definite 3x3 matrices (relative tolerance "
+                         f"{COVARIANCE_TOLERANCE:g}); matrix {bad} (flat index over the leading dims) is {m}")
+
+
 def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane,
                                   far_plane, eps2d, backgrounds, render_mode, tile_size, topk, covars) -> dict:
     """Checks every argument of :func:`geal_splat.rasterization`.
@@ -138,11 +170,15 @@ def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewm
         backgrounds = check_tensor(backgrounds, "backgrounds", dtype)
         check_shape(backgrounds, "backgrounds", batch + (C, D), "[..., C, D]")
 
+    check_output_size(math.prod(batch) * C, width, height, render_channels(render_mode, D), topk)
+
     for name, x in (("means", means), ("quats", quats), ("scales", scales), ("covars", covars),
                     ("opacities", opacities), ("colors", colors), ("viewmats", viewmats), ("Ks", Ks),
                     ("backgrounds", backgrounds)):
         if x is not None:
             check_finite(x, name)
+    if covars is not None:
+        check_covariances(covars, "covars")
 
     return dict(batch=batch, N=N, C=C, D=D, per_camera_colors=per_camera, width=width, height=height,
                 near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, tile_size=int(tile_size), topk=topk)

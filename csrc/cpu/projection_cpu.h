@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <type_traits>
 
 #include "cpu/constants.h"
@@ -146,15 +147,26 @@ inline void world_covariance_lanes(const ProjectionArgs<T>& a, int64_t sn, int64
 // ux, uy = tx/tz, ty/tz clamped (ux_free: the clamp is inactive and passes gradients), the EWA
 // Jacobian J = [[J0, 0, J2], [0, J4, J5]] (the products with its zeros are left out: they add
 // exact zeros), camera covariance Sc = Rw Sigma Rw^T, Sigma2D = J Sc J^T + eps2d I as (ca, cb, cc)
-// with the off-diagonal symmetrised, its determinant; valid: near <= tz <= far and det > 0.
+// with the off-diagonal symmetrised, its determinant, the conic (qa, qb, qc) = (cc, -cb, ca) / det
+// and the 2D mean (m2x, m2y); valid: near <= tz <= far, det > 0, and det, the conic and the 2D mean
+// finite in T. The last condition culls pairs whose 2D footprint overflows the working precision
+// (float32: eps2d ~ 1e30, a focal length ~ 1e13, ...): their conic would be 0 or Inf and their
+// gradients Inf - Inf; culled pairs render nothing and pass only the depth cotangent (finite).
 template <typename T>
 struct CameraLanes {
   using V = typename ProjLanes<T>::V;
   using M = typename ProjLanes<T>::M;
   T Rw[9], fx, fy, cx, cy;
-  V t[3], ux, uy, J0, J2, J4, J5, Sc[9], ca, cb, cc, det;
+  V t[3], ux, uy, J0, J2, J4, J5, Sc[9], ca, cb, cc, det, qa, qb, qc, m2x, m2y;
   M ux_free, uy_free, valid;
 };
+
+// x is neither NaN nor +-Inf, lane by lane (NaN fails both comparisons).
+template <typename T>
+inline typename ProjLanes<T>::M finite_lanes(typename ProjLanes<T>::V x) {
+  constexpr T big = std::numeric_limits<T>::max();
+  return (x <= big) & (x >= -big);
+}
 
 template <typename T>
 inline void camera_lanes(const ProjectionArgs<T>& a, int64_t s, int64_t c, const typename ProjLanes<T>::V mu[3],
@@ -197,7 +209,12 @@ inline void camera_lanes(const ProjectionArgs<T>& a, int64_t s, int64_t c, const
   ct.cb = T(0.5) * (c01 + c10);
   ct.cc = c11 + a.eps2d;
   ct.det = ct.ca * ct.cc - ct.cb * ct.cb;
-  ct.valid = (tz >= a.near_plane) & (tz <= a.far_plane) & (ct.det > T(0));
+  ct.qa = ct.cc / ct.det; ct.qb = -ct.cb / ct.det; ct.qc = ct.ca / ct.det;
+  ct.m2x = ct.fx * ct.t[0] / tz + ct.cx;
+  ct.m2y = ct.fy * ct.t[1] / tz + ct.cy;
+  ct.valid = (tz >= a.near_plane) & (tz <= a.far_plane) & (ct.det > T(0)) & finite_lanes<T>(ct.det) &
+             finite_lanes<T>(ct.qa) & finite_lanes<T>(ct.qb) & finite_lanes<T>(ct.qc) & finite_lanes<T>(ct.m2x) &
+             finite_lanes<T>(ct.m2y);
 }
 
 // The centres of Gaussians [sn, sn + count) as lanes (the lanes past count repeat the first).
@@ -243,10 +260,8 @@ void projection_forward(const ProjectionArgs<T>& a, T* means2d, T* conics, T* de
       CameraLanes<T> ct;
       camera_lanes(a, s, c, mu, w.Sigma, ct);
       const V tz = ct.t[2], zero = {};
-      const V m2x = ct.valid ? ct.fx * ct.t[0] / tz + ct.cx : zero;
-      const V m2y = ct.valid ? ct.fy * ct.t[1] / tz + ct.cy : zero;
-      const V qa = ct.valid ? ct.cc / ct.det : zero, qb = ct.valid ? -ct.cb / ct.det : zero;
-      const V qc = ct.valid ? ct.ca / ct.det : zero;
+      const V m2x = ct.valid ? ct.m2x : zero, m2y = ct.valid ? ct.m2y : zero;
+      const V qa = ct.valid ? ct.qa : zero, qb = ct.valid ? ct.qb : zero, qc = ct.valid ? ct.qc : zero;
       const V half_trace = T(0.5) * (ct.ca + ct.cc);
       const V lam = half_trace + L::sqrt(L::max(half_trace * half_trace - ct.det, zero));
       // Scatter to [S, C, N, ...]; the radius in double, one Gaussian at a time.
@@ -257,7 +272,8 @@ void projection_forward(const ProjectionArgs<T>& a, T* means2d, T* conics, T* de
         means2d[idx * 2 + 0] = m2x[j]; means2d[idx * 2 + 1] = m2y[j];
         conics[idx * 3 + 0] = qa[j]; conics[idx * 3 + 1] = qb[j]; conics[idx * 3 + 2] = qc[j];
         const double r = std::ceil(3.0 * std::sqrt(std::max(double(lam[j]), 0.0)));
-        radii[idx] = ct.valid[j] ? int32_t(std::min(r, 2147483647.0)) : 0;
+        // r < 2^31 is false for NaN too (converting NaN or >= 2^31 to int32 is undefined).
+        radii[idx] = ct.valid[j] ? (r < 2147483647.0 ? int32_t(r) : int32_t(2147483647)) : 0;
       }
     }
   });
@@ -298,14 +314,17 @@ void projection_backward(const ProjectionArgs<T>& a, const T* v_means2d, const T
       const T fx = ct.fx, fy = ct.fy;
       V vt0 = vmx * fx / tz, vt1 = vmy * fy / tz;
       V vt2 = vdep + (-vmx * fx * tx / tz2 - vmy * fy * ty / tz2);
-      // conic (Q00, Q01, Q11) = (c, -b, a) / det of cov2 = (a, b, c).
-      const V ca = ct.ca, cb = ct.cb, cc = ct.cc;
-      const V id2 = T(1) / (ct.det * ct.det);
-      const V g_a = (-va * cc * cc + vb * cb * cc - vc * cb * cb) * id2;
-      const V g_b = (T(2) * va * cb * cc - vb * (ca * cc + cb * cb) + T(2) * vc * ca * cb) * id2;
-      const V g_c = (-va * cb * cb + vb * ca * cb - vc * ca * ca) * id2;
-      // Symmetric gradient of the full 2x2 cov2 (b = (c01 + c10) / 2).
-      const V G[4] = {g_a, T(0.5) * g_b, T(0.5) * g_b, g_c};
+      // conic Q = [[qa, qb], [qb, qc]] = cov2^-1: the gradient of the full 2x2 cov2 is
+      // G = -Q vQ Q with vQ = [[va, vb/2], [vb/2, vc]] (qb is both off-diagonal entries), symmetric
+      // (b = (c01 + c10) / 2). Evaluated as -Q (vQ Q) from the conic itself, not with 1 / det^2:
+      // that overflows float32 for small footprints (det ~ 1e-27 with eps2d = 0 and tiny scales) and
+      // turned a zero cotangent into 0 * Inf = NaN; vQ Q stays of the order of 1 (a pixel that sees the
+      // Gaussian has d^2 ~ 1 / Q), so G is of the order of Q, finite whenever the conic is.
+      const V qa = ct.qa, qb = ct.qb, qc = ct.qc, hb = T(0.5) * vb;
+      const V P00 = va * qa + hb * qb, P01 = va * qb + hb * qc, P10 = hb * qa + vc * qb, P11 = hb * qb + vc * qc;
+      const V g01 = -(qa * P01 + qb * P11), g10 = -(qb * P00 + qc * P10);
+      const V g_off = T(0.5) * (g01 + g10);
+      const V G[4] = {-(qa * P00 + qb * P10), g_off, g_off, -(qb * P01 + qc * P11)};
       // cov2 = J Sc J^T: vJ = G J (Sc + Sc^T), vSc = J^T G J.
       const V GJ[6] = {G[0] * ct.J0, G[1] * ct.J4, G[0] * ct.J2 + G[1] * ct.J5,
                        G[2] * ct.J0, G[3] * ct.J4, G[2] * ct.J2 + G[3] * ct.J5};

@@ -9,8 +9,10 @@ namespace cpu {
 
 // I images of height x width, N Gaussians per image.
 //
-// Channels: D colour/feature channels (D >= 0) and, when `depths` is set, one depth channel after
-// them, so a pixel of the render has D + has_depth() channels (at least one). Image i reads colour
+// Channels: D colour/feature channels (D >= 0) and, when `depth_channel` is set, one depth channel
+// after them, so a pixel of the render has D + has_depth() channels (at least one). The flag, not
+// the `depths` pointer, says whether the channel exists: with N = 0 the depths tensor is empty and
+// its data pointer may be null, while the render still has (and must write) the depth channel. Image i reads colour
 // row i / (I / Jc) of colors [Jc, N, D] (Jc = S scenes shares one row between the C cameras of a
 // scene, Jc = I gives each image its own) and opacity row i / (I / Jo) of opacities [Jo, N]; depths
 // are per image, [I, N]. The depth channel's background is 0. With expected_depth the depth channel
@@ -23,14 +25,15 @@ struct RasterArgs {
   const T* conics = nullptr;       // [I, N, 3]
   const T* colors = nullptr;       // [Jc, N, D]; nullptr when D == 0
   const T* opacities = nullptr;    // [Jo, N]
-  const T* depths = nullptr;       // [I, N] or nullptr (no depth channel)
+  const T* depths = nullptr;       // [I, N] when depth_channel (may be nullptr when N == 0)
+  bool depth_channel = false;      // the render has a depth channel after the D channels
   bool expected_depth = false;     // divide the depth channel by max(alpha, 1e-10)
   const T* backgrounds = nullptr;  // [I, D] or nullptr (zero background)
   const int64_t* tile_offsets = nullptr;  // [I, tiles_y, tiles_x] start of each tile's range
   const int32_t* flat_ids = nullptr;      // [M] Gaussian index n, sorted by (image, tile, depth, n)
   int64_t M = 0;
 
-  bool has_depth() const { return depths != nullptr; }
+  bool has_depth() const { return depth_channel; }
   int64_t out_channels() const { return D + (has_depth() ? 1 : 0); }
   int64_t tiles_x() const { return (width + tile_size - 1) / tile_size; }
   int64_t tiles_y() const { return (height + tile_size - 1) / tile_size; }

@@ -60,7 +60,7 @@ struct TileList {
     col.resize(size);
     const T* colors = a.D > 0 ? a.colors + a.color_row(image) * a.N * a.D : nullptr;
     const T* opac = a.opacities + a.opacity_row(image) * a.N;
-    const T* dep = a.depths ? a.depths + image * a.N : nullptr;
+    const T* dep = a.has_depth() ? a.depths + image * a.N : nullptr;
     for (int64_t k = 0; k < size; ++k) {
       const int64_t n = a.flat_ids[begin + k];
       const int64_t in = image * a.N + n;

@@ -9,7 +9,8 @@
 // - top-K against a sort of the dense weights;
 // - projection against hand-computed values;
 // - analytic backward (rasterize + projection) against central finite differences in double;
-// - identical results for 1, 2 and 3 threads (render, backward, binning of several images).
+// - identical results for 1, 2 and 3 threads (render, backward, binning of several images);
+// - empty renders (N = 0) in every channel mode, and degenerate float32 projections (finite).
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -646,6 +647,113 @@ void test_thread_independence(int64_t D) {
   EXPECT(norm > 1e-3, "backward is all zero");
 }
 
+// N = 0 with a depth channel (issue 13, item 5): the depth channel exists although the depths
+// pointer is null (an empty tensor's data pointer), so every pixel must be written with the
+// render's D + 1 stride: the background in the D channels, 0 in the depth channel, alpha 0. The
+// buffers start as 1e30, which is what the render used to return.
+void test_empty_render_every_mode() {
+  for (int64_t D : {0, 1, 3, 5})
+    for (int depth_mode = 0; depth_mode < 3; ++depth_mode) {  // no depth, "D", "ED"
+      if (D == 0 && depth_mode == 0) continue;
+      for (int64_t K : {0, 2}) {
+        RasterArgs<double> a;
+        a.I = 2; a.N = 0; a.D = D; a.width = 21; a.height = 13; a.tile_size = 8;
+        std::vector<double> bg;
+        for (int64_t k = 0; k < a.I * D; ++k) bg.push_back(0.1 + 0.2 * double(k));
+        std::vector<int64_t> offsets(a.I * a.tiles(), 0);
+        a.backgrounds = D > 0 ? bg.data() : nullptr;
+        a.depth_channel = depth_mode > 0;
+        a.expected_depth = depth_mode == 2;
+        a.depths = nullptr;  // as an empty [I, 0] tensor may give
+        a.tile_offsets = offsets.data(); a.flat_ids = nullptr; a.M = 0;
+        const int64_t P = a.I * a.height * a.width, Dout = a.out_channels();
+        EXPECT(Dout == D + (depth_mode > 0), "out_channels %lld for D = %lld", (long long)Dout, (long long)D);
+        std::vector<double> out(P * Dout, 1e30), alpha(P, 1e30), tw(P * K, 1e30);
+        std::vector<int32_t> tid(P * K, 7);
+        rasterize_forward(a, K, out.data(), alpha.data(), K ? tid.data() : nullptr, K ? tw.data() : nullptr,
+                          SerialFor{});
+        int bad = 0;
+        for (int64_t p = 0; p < P; ++p) {
+          const int64_t image = p / (a.height * a.width);
+          for (int64_t d = 0; d < D; ++d) bad += out[p * Dout + d] != bg[image * D + d];
+          if (depth_mode > 0) bad += out[p * Dout + D] != 0.0;
+          bad += alpha[p] != 0.0;
+          for (int64_t k = 0; k < K; ++k) bad += tid[p * K + k] != -1 || tw[p * K + k] != 0.0;
+        }
+        EXPECT(bad == 0, "empty render (D = %lld, depth mode %d, K = %lld): %d values are not the background",
+               (long long)D, depth_mode, (long long)K, bad);
+        // Backward: the background's gradient is the sum of the colour cotangents (T = 1 everywhere).
+        std::vector<double> v_out(P * Dout), v_alpha(P, 0.5), v_bg(a.I * D, 0.0);
+        for (int64_t k = 0; k < P * Dout; ++k) v_out[k] = double(k % 5) - 1.5;
+        RasterGrads<double> g;
+        g.v_backgrounds = D > 0 ? v_bg.data() : nullptr;
+        EXPECT(rasterize_backward(a, v_out.data(), v_alpha.data(), g, 1, SerialFor{}), "empty backward failed");
+        double worst = 0;
+        for (int64_t i = 0; i < a.I; ++i)
+          for (int64_t d = 0; d < D; ++d) {
+            double want = 0;
+            for (int64_t p = i * a.height * a.width; p < (i + 1) * a.height * a.width; ++p) want += v_out[p * Dout + d];
+            worst = std::max(worst, std::abs(v_bg[i * D + d] - want));
+          }
+        EXPECT(worst < 1e-9, "empty backward: background gradient off by %g (D = %lld, depth mode %d)", worst,
+               (long long)D, depth_mode);
+      }
+    }
+}
+
+// Float32 projections whose footprint is degenerate or overflows (issue 13, item 6): eps2d = 0 or
+// 1e-12 with scales 1e-8 (det ~ 1e-27, 1 / det^2 overflows), eps2d = 1e30 and a focal length x 1e12
+// (det overflows). The forward must give finite outputs (the overflowing ones culled), and the
+// backward of the cotangents a render gives them (zero for the 2D terms, a depth term) finite
+// gradients: the conic gradient used to be 0 * Inf = NaN.
+void test_projection_degenerate_float() {
+  struct Case {
+    float eps2d, scale, focal;
+    bool culled;
+  };
+  const Case cases[] = {{0.0f, 1e-8f, 30.0f, false}, {1e-12f, 1e-8f, 30.0f, false}, {1e30f, 0.05f, 30.0f, true},
+                        {0.3f, 0.05f, 30.0f * 1e12f, true}};
+  for (const Case& cs : cases) {
+    const int64_t N = 7;
+    std::mt19937 rng(5);
+    std::uniform_real_distribution<float> U(-1, 1);
+    std::vector<float> means, quats, scales;
+    for (int64_t n = 0; n < N; ++n) {
+      for (int k = 0; k < 3; ++k) means.push_back(0.3f * U(rng));
+      for (int k = 0; k < 4; ++k) quats.push_back(U(rng));
+      for (int k = 0; k < 3; ++k) scales.push_back(cs.scale * (1.0f + 0.5f * U(rng)));
+    }
+    std::vector<float> view = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 2.5f, 0, 0, 0, 1};
+    std::vector<float> K = {cs.focal, 0, 12, 0, cs.focal, 10, 0, 0, 1};
+    ProjectionArgs<float> a;
+    a.S = 1; a.C = 1; a.N = N;
+    a.means = means.data(); a.quats = quats.data(); a.scales = scales.data();
+    a.viewmats = view.data(); a.Ks = K.data(); a.width = 24; a.height = 20; a.eps2d = cs.eps2d;
+    std::vector<float> m2(N * 2), con(N * 3), dep(N);
+    std::vector<int32_t> rad(N);
+    projection_forward(a, m2.data(), con.data(), dep.data(), rad.data(), SerialFor{});
+    int nonfinite = 0, culled = 0;
+    for (float x : m2) nonfinite += !std::isfinite(x);
+    for (float x : con) nonfinite += !std::isfinite(x);
+    for (int64_t n = 0; n < N; ++n) culled += rad[n] == 0;
+    EXPECT(nonfinite == 0, "eps2d %g scale %g focal %g: %d non-finite projection outputs", cs.eps2d, cs.scale, cs.focal,
+           nonfinite);
+    EXPECT(cs.culled ? culled == N : culled == 0, "eps2d %g scale %g focal %g: %d of %lld culled", cs.eps2d, cs.scale,
+           cs.focal, culled, (long long)N);
+    std::vector<float> v_m2(N * 2, 0.0f), v_con(N * 3, 0.0f), v_dep(N);
+    for (auto& v : v_dep) v = U(rng);
+    std::vector<float> gm(N * 3, -1.0f), gq(N * 4, -1.0f), gs(N * 3, -1.0f);
+    projection_backward(a, v_m2.data(), v_con.data(), v_dep.data(), gm.data(), gq.data(), gs.data(),
+                        static_cast<float*>(nullptr), SerialFor{});
+    int bad = 0;
+    for (float x : gm) bad += !std::isfinite(x);
+    for (float x : gq) bad += x != 0.0f;  // nothing reaches the shape but the 2D terms, which are zero
+    for (float x : gs) bad += x != 0.0f;
+    EXPECT(bad == 0, "eps2d %g scale %g focal %g: %d non-finite or non-zero gradients", cs.eps2d, cs.scale, cs.focal,
+           bad);
+  }
+}
+
 // fast_exp against std::exp: within 2 ulp over the blend's range and well beyond, and defined
 // (finite, positive) for inputs far outside it and for NaN.
 template <typename T, int W>
@@ -688,6 +796,8 @@ int main() {
     test_tile_rects_boundaries<double>(tile);
   }
   test_projection_values();
+  test_empty_render_every_mode();
+  test_projection_degenerate_float();
   test_backward_finite_differences();
   test_thread_independence(5);  // run-time channel count: hit lists
   test_thread_independence(3);  // compile-time D: row accumulation in the forward, fused backward
