@@ -44,8 +44,10 @@ stage2:
   # lr 1e-4 (the paper's), not 5e-4: on the 3D-only quickstart model 5e-4 spiked the loss and ended
   # at test AUC 64.5 against 69.9, and its maps were even more question-blind (median correlation
   # between an object's questions 0.965 vs 0.943; benchmarks/results/question_conditioning_diagnosis.md).
-  # Batches of whole objects (every question of a cloud side by side), 8 samples.
-  epochs: 6
+  # Batches of whole objects (every question of a cloud side by side), 8 samples; 12 epochs (120
+  # steps): at 60 steps every variant was still question-blind, at 120 the 3D-only model's maps for
+  # two questions on one object correlate at 0.58 (0.94 at 60) and its own-question AUC leads by 13.
+  epochs: 12
   batch_size: 8
   group_by_object: true
   lr: 1.0e-4
