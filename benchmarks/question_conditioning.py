@@ -70,8 +70,9 @@ def plot(results: dict, path: str) -> None:
     axes[0].set_ylabel("AUC % against the affordance's mask")
     axes[0].legend(loc="lower right")
     axes[1].bar(x, [results[n]["median_correlation"] for n in names], 0.6, color="tab:purple")
-    axes[1].set_ylabel("median corr. between questions on one object")
-    axes[1].set_ylim(-0.1, 1.05)
+    axes[1].set_ylabel("median correlation between\nquestions on one object")
+    axes[1].axhline(0, color="grey", lw=0.8)
+    axes[1].set_ylim(-0.45, 1.05)
     for ax in axes:
         ax.set_xticks(x)
         ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
