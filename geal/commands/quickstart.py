@@ -96,7 +96,7 @@ def add_parser(subparsers):
                         help="run configuration (default: the shipped %(default)s configuration)")
     parser.add_argument("--max-eval-samples", type=int, default=0,
                         help="evaluate at most this many samples per test set (0 = all; for smoke runs)")
-    parser.add_argument("--max-corrupt-samples", type=int, default=8,
+    parser.add_argument("--max-corrupt-samples", type=int, default=0,
                         help="evaluate at most this many samples per corrupted set, 35 sets (default: %(default)s; "
                              "0 = all)")
     parser.add_argument("--threads", type=int, default=0,
@@ -137,6 +137,7 @@ def evaluate_corruption_suite(model, suite_root, progress: bool, max_samples: in
     """geal.evaluate's corruption tables, restricted to the trained pairs (as the seen table)."""
     from geal.data import open_dataset
     from geal.evaluate import evaluate_model, read_corruption_manifest, summarize_corruptions
+    from geal.metrics import bootstrap_ci
 
     entries, manifest = read_corruption_manifest(suite_root)
     per_level = {}
@@ -147,8 +148,10 @@ def evaluate_corruption_suite(model, suite_root, progress: bool, max_samples: in
             continue
         # Drop/add sets vary in point count: evaluate_model batches equal counts only.
         result = evaluate_model(model, dataset, batch_size=8, max_samples=max_samples, progress=False,
-                                desc=f"{kind}_{level}")
-        per_level.setdefault(kind, {})[str(level)] = result["overall"]
+                                desc=f"{kind}_{level}", return_samples=True)
+        entry = dict(result["overall"])
+        entry["aiou_ci"] = [bootstrap_ci(result["samples"]["aiou"])[end] for end in ("low", "high")]
+        per_level.setdefault(kind, {})[str(level)] = entry
         if progress:
             print(f"  {kind}_{level}: aIoU {100 * result['overall']['aiou']:.1f}% ({result['num_samples']} samples)",
                   flush=True)
@@ -252,6 +255,37 @@ def plot_heatmaps(model, samples: list, path: str) -> str:
 def _count(number: int, noun: str) -> str:
     """``1 CPU thread``, ``2 CPU threads``."""
     return f"{number} {noun}{'' if number == 1 else 's'}"
+
+
+def plot_corruption_curves(corruptions: dict, seen: dict, path: str) -> str:
+    """aIoU per corruption type and level with bootstrap 95% CIs over samples, and the clean (seen)
+    aIoU of the same model as the reference line (the same test samples before corruption)."""
+    import math
+
+    from geal.metrics import bootstrap_ci
+    from geal.pictures import corruption_curves
+
+    per_level = corruptions["per_level"]
+    levels = sorted({int(level) for entry in per_level.values() for level in entry})
+
+    def at(kind, level, key):
+        entry = per_level[kind].get(str(level))
+        return None if entry is None else entry[key]
+
+    values, intervals, counts = {}, {}, {}
+    for kind in per_level:
+        values[kind] = [None if at(kind, lv, "aiou") is None else 100 * at(kind, lv, "aiou") for lv in levels]
+        intervals[kind] = [None if at(kind, lv, "aiou_ci") is None else tuple(100 * v for v in at(kind, lv, "aiou_ci"))
+                           for lv in levels]
+        counts[kind] = [at(kind, lv, "count") for lv in levels if at(kind, lv, "count") is not None]
+    clean = bootstrap_ci(seen["samples"]["aiou"])
+    highs = [high for band in intervals.values() for b in band if b is not None for high in b[1:]] + [100 * clean["high"]]
+    top = min(100.0, 10.0 * math.ceil((max(highs) + 5.0) / 10.0))  # room above the highest bar, in steps of 10
+    corruption_curves(values, path, levels=levels, intervals=intervals, clean=100 * seen["overall"]["aiou"],
+                      value_range=(0.0, top),
+                      clean_interval=(100 * clean["low"], 100 * clean["high"]), counts=counts,
+                      title="aIoU % under corruption (95% bootstrap CI); dashed: clean seen test")
+    return path
 
 
 def ci_row(split: str, name: str, result: dict) -> str:
@@ -398,6 +432,7 @@ def run(args) -> int:
 
         pictures += write_result_pictures(out, "seen", seen)
         pictures.append(write_corruption_picture(out, "corruptions", corruptions))
+        pictures.append(plot_corruption_curves(corruptions, seen, os.path.join(out, "corruption_curves.png")))
     except ImportError as error:
         print(f"[quickstart] table pictures skipped: {error}")
     plot_loss_curves({1: results[1].out_dir, 2: results[2].out_dir}, os.path.join(out, "loss_curves.png"))
