@@ -356,12 +356,15 @@ def run(args) -> int:
     run_config.seed = args.seed
     config_module.save(run_config, os.path.join(out, "config.yaml"))
     _note_threads_in_config(os.path.join(out, "config.yaml"), threads)
-    seen_test = seen_pairs_subset(open_dataset(data_root, "test", setting="seen", training=False))
+    test_all = open_dataset(data_root, "test", setting="seen", training=False)
+    seen_test = seen_pairs_subset(test_all)
     try:
         unseen_test = open_dataset(data_root, "test", setting="unseen", training=False)
     except ValueError:  # this draw of geal-synth has no test object of a held-out pair
         unseen_test = []
-    train_size = len(open_dataset(data_root, "train", setting="unseen", training=True))
+    # read once: its length is the training set's, and the baselines' priors are fitted on it
+    train_set = open_dataset(data_root, "train", setting="unseen", training=False)
+    train_size = len(train_set)
     val_size = len(open_dataset(data_root, "val", setting="unseen", training=False))
     phase("generate geal-synth", began)
 
@@ -397,13 +400,12 @@ def run(args) -> int:
     from geal.evaluate import evaluate_predictor
     from geal.question_sensitivity import model_predictor, question_sensitivity
 
-    predictors = fitted_baselines(open_dataset(data_root, "train", setting="unseen", training=False))
+    predictors = fitted_baselines(train_set)
     baselines = {name: {split: evaluate_predictor(predictor, dataset, max_samples=limit, progress=False,
                                                   return_samples=True)
                         for split, dataset in (("seen", seen_test), ("unseen", unseen_test)) if len(dataset)}
                  for name, predictor in predictors.items()}
-    conditioning = question_sensitivity(model_predictor(model),
-                                        open_dataset(data_root, "test", setting="seen", training=False))
+    conditioning = question_sensitivity(model_predictor(model), test_all)
     phase("evaluate seen / unseen", began)
 
     began = time.time()
