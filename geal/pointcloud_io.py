@@ -185,6 +185,18 @@ def _load(path, suffix, num_samples, seed, max_points, min_points) -> LoadedObje
                         kept_indices=kept)
 
 
+def _coordinate_array(data, path):
+    """``data`` as [N, >=3] numbers ([1, N, >=3] squeezed), or a ValueError naming ``path``."""
+    if not np.issubdtype(data.dtype, np.number):
+        raise ValueError(f"--points: {path} holds {data.dtype} values; expected numbers")
+    if data.ndim == 3 and data.shape[0] == 1:
+        data = data[0]
+    if data.ndim != 2 or data.shape[1] < 3:
+        raise ValueError(f"--points: expected an array of shape [N, 3] (extra columns ignored) in {path}, "
+                         f"got {list(data.shape)}")
+    return data
+
+
 def _read_npy(path, max_points: int, seed: int):
     """Reads [N, >=3] (or [1, N, >=3]) coordinates from a .npy file, memory-mapped, in blocks of rows.
 
@@ -195,13 +207,7 @@ def _read_npy(path, max_points: int, seed: int):
         data = np.load(path, mmap_mode="r", allow_pickle=False)
     except Exception as error:  # numpy raises several types for corrupt files
         raise ValueError(f"--points: cannot read {path} as a NumPy file ({error})") from None
-    if not np.issubdtype(data.dtype, np.number):
-        raise ValueError(f"--points: {path} holds {data.dtype} values; expected numbers")
-    if data.ndim == 3 and data.shape[0] == 1:
-        data = data[0]
-    if data.ndim != 2 or data.shape[1] < 3:
-        raise ValueError(f"--points: expected an array of shape [N, 3] (extra columns ignored) in {path}, "
-                         f"got {list(data.shape)}")
+    data = _coordinate_array(data, path)
     subset = _Subsample(max_points, seed)
     bad_count, first_bad = 0, None
     for start in range(0, data.shape[0], NPY_BLOCK_ROWS):
@@ -230,13 +236,7 @@ def _read_numpy(path) -> np.ndarray:
         if key is None:
             raise ValueError(f"--points: {path} holds arrays {names}; expected one named 'points'")
         data = data[key]
-    if not np.issubdtype(data.dtype, np.number):
-        raise ValueError(f"--points: {path} holds {data.dtype} values; expected numbers")
-    if data.ndim == 3 and data.shape[0] == 1:
-        data = data[0]
-    if data.ndim != 2 or data.shape[1] < 3:
-        raise ValueError(f"--points: expected an array of shape [N, 3] (extra columns ignored) in {path}, "
-                         f"got {list(data.shape)}")
+    data = _coordinate_array(data, path)
     return data[:, :3].astype(np.float64)
 
 
