@@ -70,20 +70,14 @@ GRAD_KEYS = ("means", "quats", "scales", "covars", "opacities", "colors", "backg
 # ----------------------------------------------------------------------------- case generation
 
 
-def _look_at(torch, eye, target, dtype):
-    eye = torch.tensor(eye, dtype=torch.float64)
-    z = torch.tensor(target, dtype=torch.float64) - eye
-    z = z / z.norm()
-    up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
-    x = torch.linalg.cross(z, up)
-    if x.norm() < 1e-6:
-        x = torch.linalg.cross(z, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
-    x = x / x.norm()
-    y = torch.linalg.cross(z, x)
-    view = torch.eye(4, dtype=torch.float64)
-    view[:3, :3] = torch.stack([x, y, z])
-    view[:3, 3] = -view[:3, :3] @ eye
-    return view.to(dtype)
+def _look_at(eye, target, dtype):
+    """splat_scene.look_at, the tests' camera helper (imported lazily: the parent process never loads torch)."""
+    helpers = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "geal_splat")
+    if helpers not in sys.path:
+        sys.path.insert(0, helpers)
+    from splat_scene import look_at
+
+    return look_at(eye, target, dtype)
 
 
 def make_case(seed: int) -> dict:
@@ -126,7 +120,7 @@ def make_case(seed: int) -> dict:
         dist = rng.uniform(1.2, 4.0)
         th, ph = rng.uniform(0, 2 * math.pi), rng.uniform(-1.2, 1.2)
         eyes.append((dist * math.cos(ph) * math.sin(th), dist * math.sin(ph), -dist * math.cos(ph) * math.cos(th)))
-    view1 = torch.stack([_look_at(torch, e, (rng.uniform(-0.2, 0.2), 0.0, 0.0), torch.float64) for e in eyes])
+    view1 = torch.stack([_look_at(e, (rng.uniform(-0.2, 0.2), 0.0, 0.0), torch.float64) for e in eyes])
     viewmats = view1.expand(batch + (C, 4, 4)).clone()
     fov = math.radians(rng.uniform(20, 100))
     f = 0.5 * max(width, height) / math.tan(fov / 2)
