@@ -113,8 +113,6 @@ def evaluate_model(model, dataset, batch_size: int = 8, mode: str = "3d", max_sa
         geal.metrics.evaluate's dict ("overall", "per_class", "per_affordance", "num_samples",
         "one_class_policy") plus "mode".
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     was_training = model.training
     model.eval()
     try:
@@ -153,7 +151,7 @@ def evaluate_predictor(predictor, dataset, batch_size: int = 8, max_samples: int
             batch = collate_samples(group)
             with torch.inference_mode():
                 scores = predictor(batch["points"], batch["question"], batch["object_class"], batch["affordance"])
-            scores = scores.float().clamp(0.0, 1.0)
+            scores = scores.float()  # geal.metrics rejects scores outside [0, 1]: no clamp hides a bad predictor
             for i in range(scores.shape[0]):
                 preds.append(scores[i].cpu().numpy())
                 gts.append(batch["mask"][i].cpu().numpy())
