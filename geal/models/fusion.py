@@ -36,7 +36,21 @@ class GranularityGate(nn.Module):
         """
         if len(levels) != self.num_levels:
             raise ValueError(f"expected {self.num_levels} levels, got {len(levels)}")
-        pooled = torch.cat([level.mean(dim=1) for level in levels], dim=-1)  # GAP, [B, m*D]
+        return self.from_pooled([level.mean(dim=1) for level in levels])  # GAP
+
+    def from_pooled(self, pooled: Sequence[Tensor]) -> Tensor:
+        """The weights from the levels' global average pools (for callers that pool without
+        materialising the levels, e.g. geal.models.point_ops.interpolation_column_weights).
+
+        Args:
+            pooled: m tensors [B, D], the mean of each level over its tokens/points.
+
+        Returns:
+            Tensor  # [B, m] weights summing to 1.
+        """
+        if len(pooled) != self.num_levels:
+            raise ValueError(f"expected {self.num_levels} pooled levels, got {len(pooled)}")
+        pooled = torch.cat(list(pooled), dim=-1)  # [B, m*D]
         logits = self.gate(pooled)
         if self.training:
             sigma = F.softplus(self.noise(pooled)) + self.min_noise

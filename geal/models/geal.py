@@ -22,7 +22,9 @@ from geal.models.conditioning import FiLM, SentenceEmbedding
 from geal.models.config import GEALConfig
 from geal.models.decoder import DynamicKernelDecoder
 from geal.models.fusion import GAFM, TextVisualAlignment
-from geal.models.point_ops import three_nn_interpolate
+from geal.models.distinct_clouds import DistinctClouds
+from geal.models.point_ops import (interpolation_column_weights, multi_level_interpolate,
+                                   three_nn_weights)
 from geal.models.pointnet2 import PointNet2MSG
 from geal.models.text import TextEncoder, TextProjection
 
@@ -236,67 +238,92 @@ class GEAL(nn.Module):
         if "cam" in branches and (self.cam is None or "3d" not in branches):
             raise ValueError("branch 'cam' needs config.use_cam=True and the '3d' branch")
         out: dict = {}
-        point_features = None
+        # Question-free work (PointNet++, CAM) runs once per distinct cloud of the batch.
+        clouds = DistinctClouds.of(points)
+        cloud_features = None
         if "3d" in branches:
-            out["score3d"], point_features, w3 = self._forward_3d(points, list(questions))
+            out["score3d"], cloud_features, w3 = self._forward_3d(clouds, list(questions))
             if w3 is not None:
                 out["gafm3d"] = w3
         if needs_2d:
             feats = backbone_features if backbone_features is not None else self.backbone_features(points)
-            grid, w2 = self._fuse_2d(feats, B)
-            if w2 is not None:
-                out["gafm2d"] = w2
+            self._check_backbone_features(feats, B)
+            grid = None
             if "2d" in branches:
+                grid, w2 = self._fuse_2d(feats)
                 out["score2d"] = self._decode_2d(grid, list(questions), list(object_classes))
-            if self.cam is not None and point_features is not None:
-                out["cam_loss"] = self.cam(points, point_features, grid)
+                if w2 is not None:
+                    out["gafm2d"] = w2
+            if self.cam is not None and cloud_features is not None:
+                # CAM reads no question: the 2D features of the distinct clouds suffice.
+                if grid is None:
+                    grid, _ = self._fuse_2d(feats if clouds.all_distinct else self._view_rows(feats, clouds.first))
+                elif not clouds.all_distinct:
+                    grid = self._view_rows([grid], clouds.first)[0]
+                out["cam_loss"] = self.cam(clouds.points, cloud_features, grid)
         return out
 
-    def _forward_3d(self, points: Tensor, questions: list[str]):
+    def _view_rows(self, feats: Sequence[Tensor], samples: Tensor) -> list:
+        """The per-view rows [B*V, ...] of the given samples only: [len(samples)*V, ...] each."""
+        V = self.config.num_views
+        out = []
+        for f in feats:
+            rows = (samples.to(f.device)[:, None] * V + torch.arange(V, device=f.device)).flatten()
+            out.append(f[rows])
+        return out
+
+    def _forward_3d(self, clouds: DistinctClouds, questions: list[str]):
+        """The 3D branch.
+
+        Returns:
+            (scores [B, N] in (0, 1), per-point features of the distinct clouds [U, N, out_dim],
+             GAFM weights [B, 3] or None).
+        """
+        points = clouds.points
+        device = points.device
         hidden, mask = self.text_encoder.encode_hidden(questions)
-        text = self.text_proj3d(hidden.to(points.device), mask.to(points.device))
-        mask = mask.to(points.device)
-        pn = self._pointnet_once_per_cloud(points)
-        levels = []
+        text = self.text_proj3d(hidden.to(device), mask.to(device))
+        mask = mask.to(device)
+        pn = self.pointnet(points)  # per distinct cloud
+        neighbours, pooled_weights, aligned = [], [], []
         for (xyz, feat), proj, align in zip(pn["levels"], self.level_proj3d, self.align3d):
-            aligned = align(text, mask, proj(feat))  # alignment per scale, [B, S_l, D]
-            levels.append(three_nn_interpolate(points, xyz, aligned))  # up to every point, [B, N, D]
+            idx, weight = three_nn_weights(points, xyz)  # [U, N, k] (the question cannot change them)
+            neighbours.append((clouds.per_sample(idx), clouds.per_sample(weight)))
+            pooled_weights.append(clouds.per_sample(interpolation_column_weights(idx, weight, xyz.shape[1])))
+            aligned.append(align(text, mask, clouds.per_sample(proj(feat))))  # alignment per scale, [B, S_l, D]
+        B = len(questions)
         if self.gafm3d is not None:
-            fused, weights = self.gafm3d(levels)
-        else:
-            fused, weights = levels[-1], None
-        enhanced = self.norm3d(self.point_proj3d(pn["point_features"]) + fused)
+            # GAFM's pool of each level interpolated to every point, taken at the level's own points.
+            pooled = [torch.bmm(c[:, None, :].to(a.dtype), a)[:, 0] for c, a in zip(pooled_weights, aligned)]
+            weights = self.gafm3d.gate.from_pooled(pooled)
+            level_weights = weights
+        else:  # the last level alone
+            weights = None
+            level_weights = torch.zeros(B, len(aligned), device=device, dtype=aligned[0].dtype)
+            level_weights[:, -1] = 1.0
+        fused = multi_level_interpolate(neighbours, aligned, level_weights)  # [B, N, D]
+        enhanced = self.norm3d(clouds.per_sample(self.point_proj3d(pn["point_features"])) + fused)
         sentence = None
         if self.sentence3d is not None:
-            sentence = self.sentence3d(hidden.to(points.device), mask)
+            sentence = self.sentence3d(hidden.to(device), mask)
             enhanced = self.film3d(enhanced, sentence)
         logits = self.decoder3d(text, mask, enhanced, sentence)
         return torch.sigmoid(logits), pn["point_features"], weights
 
-    def _pointnet_once_per_cloud(self, points: Tensor) -> dict:
-        """PointNet++ on the distinct clouds of the batch only, its outputs gathered back per sample.
-
-        A batch grouped by object (StageConfig.group_by_object) asks several questions about each
-        cloud; the question-free PointNet++ then runs once per cloud. (In training mode BatchNorm's
-        statistics are taken over the distinct clouds, each counted once.)
-        """
-        unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
-        if unique.shape[0] == points.shape[0]:
-            return self.pointnet(points)
-        pn = self.pointnet(unique.reshape(-1, *points.shape[1:]))
-        return {"levels": [(xyz[inverse], feat[inverse]) for xyz, feat in pn["levels"]],
-                "point_features": pn["point_features"][inverse]}
-
-    def _fuse_2d(self, feats: Sequence[Tensor], B: int):
+    def _check_backbone_features(self, feats: Sequence[Tensor], B: int) -> None:
         V = self.config.num_views
-        feats = list(feats)
-        if len(feats) != len(self.level_proj2d):
-            raise ValueError(f"backbone_features must hold {len(self.level_proj2d)} levels, got {len(feats)}")
+        if isinstance(feats, Tensor) or len(feats) != len(self.level_proj2d):
+            count = "a Tensor" if isinstance(feats, Tensor) else len(feats)
+            raise ValueError(f"backbone_features must hold {len(self.level_proj2d)} levels, got {count}")
         for i, (f, ch) in enumerate(zip(feats, self.backbone.level_channels)):
             if not isinstance(f, Tensor) or f.dim() != 4 or f.shape[0] != B * V or f.shape[1] != ch:
                 shape = tuple(f.shape) if isinstance(f, Tensor) else type(f).__name__
                 raise ValueError(f"backbone_features[{i}] must be [B*{V}={B * V}, {ch}, h, w], got {shape}; "
                                  f"recompute it with model.backbone_features(points)")
+
+    def _fuse_2d(self, feats: Sequence[Tensor]):
+        """The 2D levels (checked by _check_backbone_features) fused on one grid: [M, D, s, s]."""
+        feats = list(feats)
         device = self.level_norm2d.weight.device
         size = self.config.grid2d or feats[0].shape[-1]
         levels = []

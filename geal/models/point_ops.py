@@ -188,3 +188,56 @@ def three_nn_weights(target_xyz: Tensor, source_xyz: Tensor, eps: float = 1e-8) 
     diff = target_xyz.float().unsqueeze(2) - gather_points(source_xyz.float(), idx)  # [B, N, k, 3]
     inv = 1.0 / (diff.square().sum(-1).sqrt() + eps)
     return idx, inv / inv.sum(dim=2, keepdim=True)
+
+
+def interpolation_column_weights(idx: Tensor, weight: Tensor, num_sources: int) -> Tensor:
+    """How much each source point counts in the mean over targets of a 3-NN interpolation.
+
+    mean_n interp(f)[n] = sum_s c[s] f[s] with c[s] = (1/N) sum of the weights that target points
+    give source s; so the mean of an interpolated level is a [S]-weighted sum of the S source rows
+    (GAFM's global average pool without materialising the [N, C] interpolation).
+
+    Args:
+        idx: LongTensor  # [B, N, k] from three_nn_weights
+        weight: Tensor  # [B, N, k] from three_nn_weights
+        num_sources: S.
+
+    Returns:
+        Tensor  # [B, S], each row sums to 1.
+    """
+    B, N, _ = idx.shape
+    c = weight.new_zeros(B, num_sources).scatter_add_(1, idx.flatten(1), weight.flatten(1))
+    return c / N
+
+
+def multi_level_interpolate(neighbours: list, level_features: list, level_weights: Tensor) -> Tensor:
+    """sum_l level_weights[:, l] * three_nn_interpolate(level l), as one weighted lookup.
+
+    The same sum as interpolating every level to the N targets and mixing them (GAFM's fusion),
+    without the L intermediate [B, N, C] tensors, their stack and the weighted sum (each a pass over
+    B*N*C floats, forward and backward).
+
+    Args:
+        neighbours: L pairs (idx LongTensor [B, N, k_l], weight Tensor [B, N, k_l]) from three_nn_weights.
+        level_features: L tensors [B, S_l, C].
+        level_weights: Tensor  # [B, L] (differentiable: the gradient reaches it through the lookup weights).
+
+    Returns:
+        Tensor  # [B, N, C]
+    """
+    if len(neighbours) != len(level_features) or level_weights.shape[-1] != len(level_features):
+        raise ValueError(f"multi_level_interpolate: {len(neighbours)} neighbour sets, {len(level_features)} "
+                         f"feature levels and {level_weights.shape[-1]} level weights must agree")
+    B, N = neighbours[0][0].shape[:2]
+    C = level_features[0].shape[-1]
+    table = torch.cat(level_features, dim=1)  # [B, S_total, C]
+    S_total = table.shape[1]
+    indices, weights, offset = [], [], 0
+    for level, ((idx, weight), features) in enumerate(zip(neighbours, level_features)):
+        indices.append(idx + offset)
+        weights.append(weight.to(table.dtype) * level_weights[:, level, None, None])
+        offset += features.shape[1]
+    index = _flat_index(torch.cat(indices, dim=2), S_total).reshape(B * N, -1)
+    out = F.embedding_bag(index, table.reshape(B * S_total, C), mode="sum",
+                          per_sample_weights=torch.cat(weights, dim=2).reshape(B * N, -1))
+    return out.reshape(B, N, C)

@@ -224,6 +224,54 @@ def test_a_cloud_asked_several_questions_is_encoded_once_with_the_same_scores():
     assert torch.allclose(together, apart, atol=1e-5)
 
 
+def test_the_3d_branch_equals_its_textbook_form():
+    """score3d against the branch written out plainly: every level interpolated to every point,
+    GAFM over the interpolated levels, torch's own TransformerDecoderLayer (geal computes the same
+    with one fused lookup and a memory-side attention)."""
+    from torch import nn
+
+    from geal.models.point_ops import three_nn_interpolate
+
+    torch.manual_seed(0)
+    m = GEAL(tiny_config(use_2d=False, use_cam=False)).eval()
+    pts = cloud(B=3)
+    pts[2] = pts[0]  # a grouped batch: cloud 0 asked twice
+    questions = [QUESTIONS[0], QUESTIONS[1], QUESTIONS[1]]
+    with torch.no_grad():
+        got = m(pts, questions, ["mug"] * 3)["score3d"]
+        hidden, mask = m.text_encoder.encode_hidden(questions)
+        text = m.text_proj3d(hidden, mask)
+        pn = m.pointnet(pts)
+        levels = [three_nn_interpolate(pts, xyz, align(text, mask, proj(feat)))
+                  for (xyz, feat), proj, align in zip(pn["levels"], m.level_proj3d, m.align3d)]
+        fused, _ = m.gafm3d(levels)
+        enhanced = m.norm3d(m.point_proj3d(pn["point_features"]) + fused)
+        layer = nn.TransformerDecoderLayer(32, 4, 64, 0.0, batch_first=True).eval()
+        layer.load_state_dict(m.decoder3d.decoder.layers[0].state_dict())
+        kernels = layer(text, enhanced, tgt_key_padding_mask=~mask)
+        valid = mask[..., None].float()
+        kernel = (kernels * valid).sum(1) / valid.sum(1)
+        want = torch.sigmoid(torch.einsum("bd,bnd->bn", kernel, enhanced) * m.decoder3d.scale)
+    assert torch.allclose(got, want, atol=1e-6)
+
+
+def test_cam_runs_once_per_distinct_cloud_with_the_same_loss_in_eval():
+    torch.manual_seed(0)
+    m = GEAL(tiny_config()).eval()
+    pts = cloud(B=2)
+    batch = torch.stack([pts[0], pts[1], pts[0], pts[0]])
+    questions = [QUESTIONS[0], QUESTIONS[1], QUESTIONS[1], QUESTIONS[0]]
+    seen = []
+    hook = m.cam.register_forward_hook(lambda module, args, out: seen.append(args[0].shape[0]))
+    with torch.no_grad():
+        out = m(batch, questions, ["mug"] * 4, branches=("3d", "cam"))
+        # CAM reads no question: on the two distinct clouds, each once, it is the same loss
+        distinct = m(pts, questions[:2], ["mug"] * 2, branches=("3d", "cam"))
+    hook.remove()
+    assert seen == [2, 2]
+    assert torch.allclose(out["cam_loss"], distinct["cam_loss"], rtol=1e-5)
+
+
 def test_ablations_build_what_they_say():
     m = GEAL(tiny_config(use_2d=False, use_cam=False, use_gafm=False))
     assert m.backbone is None and m.cam is None and m.gafm3d is None

@@ -2,8 +2,8 @@
 import pytest
 import torch
 
-from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points, three_nn_interpolate,
-                                   three_nn_weights)
+from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points, interpolation_column_weights,
+                                   multi_level_interpolate, three_nn_interpolate, three_nn_weights)
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -100,3 +100,36 @@ def test_gather_points_gradient_accumulates_repeated_rows():
     assert torch.equal(out[0, 1], values[0, 0]) and torch.equal(out[1, 0], values[1, 1])
     out.sum().backward()
     assert values.grad[0, 0].tolist() == [2.0, 2.0, 2.0] and values.grad[0, 1].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_multi_level_interpolate_is_the_weighted_sum_of_the_levels_values_and_gradients():
+    g = torch.Generator().manual_seed(3)
+    targets = _cloud(B=3, N=90, seed=4).double()
+    sources = [_cloud(B=3, N=n, seed=5 + n).double() for n in (20, 7, 2)]  # k = 3, 3 and 2 neighbours
+    feats = [torch.randn(3, s.shape[1], 6, generator=g, dtype=torch.double, requires_grad=True) for s in sources]
+    level_weights = torch.rand(3, 3, generator=g, dtype=torch.double).softmax(-1).requires_grad_(True)
+    neighbours = [three_nn_weights(targets, s) for s in sources]
+    fused = multi_level_interpolate(neighbours, feats, level_weights)
+    reference = sum(level_weights[:, i, None, None] * three_nn_interpolate(targets, s, f)
+                    for i, (s, f) in enumerate(zip(sources, feats)))
+    assert fused.shape == (3, 90, 6)
+    assert torch.allclose(fused, reference, atol=1e-12)
+    cotangent = torch.randn(fused.shape, generator=g, dtype=torch.double)
+    got = torch.autograd.grad(fused, feats + [level_weights], cotangent)
+    want = torch.autograd.grad(reference, feats + [level_weights], cotangent)
+    for a, b in zip(got, want):
+        assert torch.allclose(a, b, atol=1e-12)
+    with pytest.raises(ValueError, match="agree"):
+        multi_level_interpolate(neighbours[:2], feats, level_weights)
+
+
+def test_interpolation_column_weights_give_the_mean_of_the_interpolation():
+    g = torch.Generator().manual_seed(6)
+    targets, sources = _cloud(B=2, N=120, seed=7), _cloud(B=2, N=15, seed=8)
+    feats = torch.randn(2, 15, 5, generator=g)
+    idx, weight = three_nn_weights(targets, sources)
+    columns = interpolation_column_weights(idx, weight, 15)
+    assert columns.shape == (2, 15)
+    assert torch.allclose(columns.sum(1), torch.ones(2), atol=1e-6)
+    mean = three_nn_interpolate(targets, sources, feats).mean(1)
+    assert torch.allclose(torch.bmm(columns[:, None], feats)[:, 0], mean, atol=1e-5)
