@@ -19,7 +19,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from geal.models.losses import consistency_loss
 
 COVERAGE_THRESHOLD = 0.5
 
@@ -89,15 +88,19 @@ class CAM(nn.Module):
         B, N, _ = points.shape
         projected = self.point_projection(point_features)  # [B, N, C]
         ones = projected.new_ones(B, N, 1)
-        rendered = render_point_values(points, torch.cat([projected, ones], dim=-1))  # [B, V, C+1, H, W]
-        splat, coverage = rendered[:, :, :-1], rendered[:, :, -1:]
-        covered = coverage > COVERAGE_THRESHOLD
+        # Channels last, as the rasterizer writes them (a view): [B, V, H, W, C+1]
+        rendered = render_point_values(points, torch.cat([projected, ones], dim=-1)).permute(0, 1, 3, 4, 2)
+        coverage = rendered[..., -1]
+        covered = coverage > COVERAGE_THRESHOLD  # [B, V, H, W]
+        target = self.upsampler(image_grid)
+        target = target.reshape(B, -1, *target.shape[1:]).permute(0, 1, 3, 4, 2)  # [B, V, H, W, C]
+        if target.shape != rendered[..., :-1].shape:
+            shape = tuple(target.permute(0, 1, 4, 2, 3).shape)
+            raise ValueError(f"CAM: 2D features {shape} do not match the splatted 3D features "
+                             f"{tuple(rendered[..., :-1].permute(0, 1, 4, 2, 3).shape)}")
+        # Only covered pixels count, so only they are gathered ([P, C]) before any arithmetic.
         # Alpha-normalised splat: the visibility-weighted mean feature of the pixel's points, on the
         # same scale as the 2D features however opaque the pixel is.
-        splat = splat / coverage.clamp_min(COVERAGE_THRESHOLD)
-        target = self.upsampler(image_grid)
-        target = target.reshape(B, -1, *target.shape[1:])  # [B, V, C, H, W]
-        if target.shape != splat.shape:
-            raise ValueError(f"CAM: 2D features {tuple(target.shape)} do not match the splatted 3D features "
-                             f"{tuple(splat.shape)}")
-        return consistency_loss(splat, target, mask=covered)
+        splat = rendered[covered][:, :-1] / coverage[covered].clamp_min(COVERAGE_THRESHOLD)[:, None]
+        squared = (splat - target[covered]).square()
+        return squared.sum() / max(squared.numel(), 1)  # 0, not NaN, when no pixel is covered

@@ -58,3 +58,19 @@ def test_cam_ignores_background_pixels():
         return out + 50.0 * background.reshape(24, 1, 112, 112).to(out.dtype)
     cam.upsampler.forward = shifted
     assert torch.allclose(cam(pts, feats, grid), base, rtol=1e-5)
+
+
+def test_cam_loss_is_the_mean_over_covered_pixels_of_the_normalised_splat():
+    torch.manual_seed(0)
+    cam = CAM(point_dim=8, image_dim=8, dims=(8, 4), up_channels=(4, 4, 4), image_size=112).eval()
+    pts, feats, grid = _cloud(), torch.randn(2, 150, 8), torch.randn(24, 8, 14, 14)
+    from geal.render import render_point_values
+    projected = cam.point_projection(feats)
+    rendered = render_point_values(pts, torch.cat([projected, torch.ones(2, 150, 1)], -1))  # [B, 12, C+1, H, W]
+    coverage = rendered[:, :, -1:]
+    covered = (coverage > 0.5).expand(-1, -1, 4, -1, -1)
+    splat = rendered[:, :, :-1] / coverage.clamp_min(0.5)
+    target = cam.upsampler(grid).reshape(2, 12, 4, 112, 112)
+    want = ((splat - target) ** 2)[covered].mean()
+    assert torch.allclose(cam(pts, feats, grid), want, rtol=1e-5)
+
