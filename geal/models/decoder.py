@@ -5,7 +5,58 @@ import math
 from typing import Optional
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
+
+
+def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Tensor) -> Tensor:
+    """``attention(queries, memory, memory)[0]`` for few queries over a large memory, without
+    projecting the memory.
+
+    Multi-head attention projects every memory row to a key and a value (2 N D^2 multiply-adds);
+    with T queries and H heads, far fewer than N, the same result comes from moving the key
+    projection onto the queries and the value projection after the weighted sum:
+
+        q_h . (W_k,h m + b_k,h) = (W_k,h^T q_h) . m + const     (the constant cancels in the softmax)
+        sum_n a_n (W_v,h m_n + b_v,h) = W_v,h (sum_n a_n m_n) + b_v,h sum_n a_n
+
+    which costs 2 H T N D. (sum_n a_n is 1, except where dropout zeroed or rescaled weights.)
+
+    Args:
+        attention: a batch-first nn.MultiheadAttention with a packed in-projection.
+        queries: Tensor  # [B, T, D]
+        memory: Tensor  # [B, N, D]
+
+    Returns:
+        Tensor  # [B, T, D], equal to the module's output up to float rounding (no masks).
+    """
+    if not (attention.batch_first and attention._qkv_same_embed_dim and attention.in_proj_bias is not None):
+        raise ValueError("attend_memory needs a batch-first nn.MultiheadAttention with a packed, biased in-projection")
+    B, T, D = queries.shape
+    H = attention.num_heads
+    dh = D // H
+    w_q, w_k, w_v = attention.in_proj_weight.chunk(3)
+    b_q, _, b_v = attention.in_proj_bias.chunk(3)
+    q = F.linear(queries, w_q, b_q).reshape(B, T, H, dh) * dh ** -0.5
+    q_mem = torch.einsum("bthe,hed->bhtd", q, w_k.reshape(H, dh, D))  # queries in memory space
+    weights = torch.softmax(q_mem.reshape(B, H * T, D) @ memory.transpose(1, 2), dim=-1)  # [B, H*T, N]
+    if attention.training and attention.dropout > 0:
+        weights = F.dropout(weights, attention.dropout)
+    pooled = (weights @ memory).reshape(B, H, T, D)  # attention-weighted memory per head
+    values = torch.einsum("bhtd,hed->bthe", pooled, w_v.reshape(H, dh, D))
+    values = values + b_v.reshape(H, dh) * weights.sum(-1).reshape(B, H, T).transpose(1, 2)[..., None]
+    return attention.out_proj(values.reshape(B, T, D))
+
+
+class KernelDecoderLayer(nn.TransformerDecoderLayer):
+    """nn.TransformerDecoderLayer (same parameters and state-dict keys) whose cross-attention over
+    the memory runs as `attend_memory`: the decoder's queries are the ~40 text tokens, its memory
+    the 2048 points of a cloud, where projecting the memory dominated a training step."""
+
+    def _mha_block(self, x: Tensor, mem: Tensor, attn_mask, key_padding_mask, is_causal: bool = False) -> Tensor:
+        if attn_mask is not None or key_padding_mask is not None or is_causal:
+            return super()._mha_block(x, mem, attn_mask, key_padding_mask, is_causal)
+        return self.dropout2(attend_memory(self.multihead_attn, x, mem))
 
 
 class DynamicKernelDecoder(nn.Module):
@@ -19,7 +70,7 @@ class DynamicKernelDecoder(nn.Module):
     def __init__(self, dim: int = 512, heads: int = 4, ffn_dim: int = 2048, num_layers: int = 1,
                  dropout: float = 0.1, sentence_kernel: bool = False):
         super().__init__()
-        layer = nn.TransformerDecoderLayer(dim, heads, ffn_dim, dropout, batch_first=True)
+        layer = KernelDecoderLayer(dim, heads, ffn_dim, dropout, batch_first=True)
         self.decoder = nn.TransformerDecoder(layer, num_layers)
         self.scale = 1.0 / math.sqrt(dim)
         # A kernel straight from the question's sentence embedding, added to the tokens' mean
@@ -46,6 +97,11 @@ class DynamicKernelDecoder(nn.Module):
         Returns:
             Tensor  # [B, M] logits; apply sigmoid for probabilities.
         """
+        # Trailing token slots that are padding in every row change no valid token's output (they
+        # are masked as keys, and each query is decoded on its own): drop them before decoding.
+        valid_slots = text_mask.any(0).nonzero()
+        length = int(valid_slots.max()) + 1 if valid_slots.numel() else text_mask.shape[1]
+        text, text_mask = text[:, :length], text_mask[:, :length]
         kernels = self.decoder(text, visual, tgt_key_padding_mask=~text_mask)  # [B, T, D]
         # mean over valid tokens of (h_t . f) == (mean of valid h_t) . f: one kernel per sample
         valid = text_mask.unsqueeze(-1).to(kernels.dtype)

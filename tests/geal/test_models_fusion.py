@@ -2,7 +2,9 @@
 import pytest
 import torch
 
-from geal.models.decoder import DynamicKernelDecoder
+from torch import nn
+
+from geal.models.decoder import DynamicKernelDecoder, KernelDecoderLayer, attend_memory
 from geal.models.fusion import GAFM, GranularityGate, TextVisualAlignment
 
 
@@ -82,3 +84,55 @@ def test_decoder_dynamic_kernels_formula():
     kernels = dec.decoder(text, visual, tgt_key_padding_mask=~mask)
     expect0 = (visual[0] @ kernels[0, :2].t()).mean(-1) / 4.0  # mean over the 2 valid tokens / sqrt(16)
     assert torch.allclose(logits[0], expect0, atol=1e-5)
+
+
+@pytest.mark.parametrize("heads", [1, 4])
+def test_kernel_decoder_layer_equals_the_stock_layer_values_and_gradients(heads):
+    torch.manual_seed(0)
+    stock = nn.TransformerDecoderLayer(32, heads, 48, 0.1, batch_first=True).double().eval()
+    ours = KernelDecoderLayer(32, heads, 48, 0.1, batch_first=True).double().eval()
+    ours.load_state_dict(stock.state_dict())  # same parameters, same keys
+    g = torch.Generator().manual_seed(1)
+    text = torch.randn(3, 6, 32, generator=g, dtype=torch.double, requires_grad=True)
+    memory = torch.randn(3, 70, 32, generator=g, dtype=torch.double, requires_grad=True)
+    padding = torch.zeros(3, 6, dtype=torch.bool)
+    padding[1, 4:] = True
+    want = stock(text, memory, tgt_key_padding_mask=padding)
+    got = ours(text, memory, tgt_key_padding_mask=padding)
+    assert torch.allclose(got, want, atol=1e-12)
+    cotangent = torch.randn(want.shape, generator=g, dtype=torch.double)
+    inputs = [text, memory] + list(stock.parameters())
+    want_grads = torch.autograd.grad(want, inputs, cotangent)
+    got_grads = torch.autograd.grad(got, [text, memory] + list(ours.parameters()), cotangent)
+    for a, b in zip(got_grads, want_grads):
+        assert torch.allclose(a, b, atol=1e-10)
+
+
+def test_attend_memory_keeps_the_value_bias_under_dropout():
+    # With dropout the weights of a query no longer sum to 1; the value bias must follow them.
+    torch.manual_seed(0)
+    attention = nn.MultiheadAttention(16, 2, dropout=0.5, batch_first=True).double().train()
+    nn.init.normal_(attention.in_proj_bias)
+    queries, memory = torch.randn(2, 3, 16, dtype=torch.double), torch.randn(2, 40, 16, dtype=torch.double)
+    torch.manual_seed(5)
+    got = attend_memory(attention, queries, memory)
+    torch.manual_seed(5)
+    H, dh = 2, 8
+    w_q, w_k, w_v = attention.in_proj_weight.chunk(3)
+    b_q, b_k, b_v = attention.in_proj_bias.chunk(3)
+    q = (queries @ w_q.T + b_q).reshape(2, 3, H, dh).transpose(1, 2)
+    k = (memory @ w_k.T + b_k).reshape(2, 40, H, dh).transpose(1, 2)
+    v = (memory @ w_v.T + b_v).reshape(2, 40, H, dh).transpose(1, 2)
+    weights = torch.nn.functional.dropout(torch.softmax(q @ k.transpose(-1, -2) / dh ** 0.5, -1), 0.5)
+    want = attention.out_proj((weights @ v).transpose(1, 2).reshape(2, 3, 16))
+    assert torch.allclose(got, want, atol=1e-10)
+
+
+def test_decoder_scores_ignore_trailing_padding_slots():
+    torch.manual_seed(0)
+    decoder = DynamicKernelDecoder(16, 4, 32, 1, 0.0).eval()
+    text, visual = torch.randn(2, 5, 16), torch.randn(2, 30, 16)
+    mask = torch.tensor([[True, True, True, False, False], [True, True, False, False, False]])
+    padded_text = torch.cat([text, torch.randn(2, 4, 16)], dim=1)
+    padded_mask = torch.cat([mask, torch.zeros(2, 4, dtype=torch.bool)], dim=1)
+    assert torch.allclose(decoder(text, mask, visual), decoder(padded_text, padded_mask, visual), atol=1e-6)
