@@ -26,7 +26,9 @@ Conventions (decided here, checked by tests/geal/test_render.py):
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
 from typing import List
 
@@ -147,8 +149,48 @@ def normalize_points(points: Tensor) -> Tensor:
     return centred / radius[:, None, None] * NORMALIZED_RADIUS
 
 
+class _SigmaCache:
+    """σ of the clouds seen lately, by the bytes of the normalised cloud.
+
+    Training renders the same clouds every epoch (CAM splats each batch); their σ needs a k-NN over
+    all point pairs, the largest question-free cost of CAM after the rasterizer. A cloud is keyed by
+    a hash of its exact bytes, so a hit returns exactly what the computation would.
+    """
+
+    def __init__(self, max_clouds: int = 4096):
+        self.max_clouds = max_clouds
+        self.entries: "collections.OrderedDict[bytes, Tensor]" = collections.OrderedDict()
+
+    @staticmethod
+    def key(cloud: Tensor) -> bytes:
+        digest = hashlib.blake2b(f"{cloud.dtype} {tuple(cloud.shape)}".encode(), digest_size=16)
+        digest.update(cloud.detach().contiguous().numpy().tobytes())
+        return digest.digest()
+
+    def get(self, points: Tensor, compute) -> Tensor:
+        """σ [B, N] of points [B, N, 3], computing (with ``compute``) only the clouds not cached."""
+        if points.requires_grad or points.device.type != "cpu" or self.max_clouds <= 0:
+            return compute(points)
+        keys = [self.key(cloud) for cloud in points]
+        missing = [i for i, k in enumerate(keys) if k not in self.entries]
+        if missing:
+            fresh = compute(points[missing])
+            for i, sigma in zip(missing, fresh):
+                self.entries[keys[i]] = sigma.clone()
+        out = torch.stack([self.entries[k] for k in keys])
+        for k in keys:
+            self.entries.move_to_end(k)
+        while len(self.entries) > self.max_clouds:
+            self.entries.popitem(last=False)
+        return out
+
+
+_SIGMAS = _SigmaCache()
+
+
 def neighbour_sigma(points: Tensor) -> Tensor:
-    """Per-point σ = (mean squared distance to the 3 nearest neighbours) ^ 0.55, batched, chunked.
+    """Per-point σ = (mean squared distance to the 3 nearest neighbours) ^ 0.55, batched, chunked;
+    cached per cloud (``_SigmaCache``).
 
     Args:
         points: Tensor [B, N, 3] (already normalised; N >= 2 — with N <= 3 all other points are used).
@@ -156,6 +198,10 @@ def neighbour_sigma(points: Tensor) -> Tensor:
     Returns:
         Tensor [B, N], at least ``MIN_SIGMA``.
     """
+    return _SIGMAS.get(points, _neighbour_sigma)
+
+
+def _neighbour_sigma(points: Tensor) -> Tensor:
     b, n, _ = points.shape
     k = min(SIGMA_NEIGHBOURS, n - 1)
     chunk = max(1, _KNN_CHUNK_ELEMENTS // max(1, b * n))

@@ -48,9 +48,35 @@ def test_points_to_gaussians_follows_the_sigma_rule():
 
 def test_neighbour_sigma_chunks_agree(monkeypatch):
     pts = render.normalize_points(torch.randn(1, 300, 3, generator=torch.Generator().manual_seed(1)))
-    whole = render.neighbour_sigma(pts)
+    whole = render._neighbour_sigma(pts)  # the computation itself, not the per-cloud cache
     monkeypatch.setattr(render, "_KNN_CHUNK_ELEMENTS", 300 * 7)  # 7 query points per chunk
-    torch.testing.assert_close(render.neighbour_sigma(pts), whole)
+    torch.testing.assert_close(render._neighbour_sigma(pts), whole)
+
+
+def test_neighbour_sigma_cache_returns_what_it_would_compute(monkeypatch):
+    cache = render._SigmaCache(max_clouds=3)
+    monkeypatch.setattr(render, "_SIGMAS", cache)
+    g = torch.Generator().manual_seed(2)
+    clouds = render.normalize_points(torch.randn(4, 80, 3, generator=g))
+    computed = []
+    direct = render._neighbour_sigma
+
+    def compute(points):
+        computed.append(points.shape[0])
+        return direct(points)
+
+    monkeypatch.setattr(render, "_neighbour_sigma", compute)
+    first = render.neighbour_sigma(clouds[:2])
+    mixed = render.neighbour_sigma(clouds[[1, 2, 1]])  # one cached cloud, one new, the cached again
+    assert computed == [2, 1]
+    assert torch.equal(mixed[0], first[1]) and torch.equal(mixed[2], first[1])
+    torch.testing.assert_close(mixed[1], direct(clouds[2:3])[0])
+    render.neighbour_sigma(clouds[3:4])  # a fourth cloud evicts the least recently used (cloud 0)
+    assert len(cache.entries) == 3 and cache.key(clouds[0]) not in cache.entries
+    moved = clouds[:1].clone()
+    moved[0, 0, 0] += 1e-6  # one coordinate differs: a different cloud, computed afresh
+    render.neighbour_sigma(moved)
+    assert computed == [2, 1, 1, 1]
 
 
 def test_camera_rig():
