@@ -36,7 +36,12 @@ class PointProjection(nn.Module):
 
     def forward(self, features: Tensor) -> Tensor:
         """features [B, N, in_dim] -> [B, N, out]."""
-        return self.net(features.transpose(1, 2)).transpose(1, 2)
+        # The 1x1 convolutions as matmuls on channel-last rows (the same weights and BatchNorm
+        # statistics, over B*N rows): no [B, C, N] transposed copies forward or backward.
+        conv1, norm1, relu, conv2, norm2 = self.net
+        rows = features.reshape(-1, features.shape[-1])
+        rows = norm2(F.linear(relu(norm1(F.linear(rows, conv1.weight[:, :, 0]))), conv2.weight[:, :, 0]))
+        return rows.reshape(*features.shape[:-1], rows.shape[-1])
 
 
 class ImageUpsampler(nn.Module):

@@ -301,8 +301,10 @@ class GEAL(nn.Module):
             weights = None
             level_weights = torch.zeros(B, len(aligned), device=device, dtype=aligned[0].dtype)
             level_weights[:, -1] = 1.0
-        fused = multi_level_interpolate(neighbours, aligned, level_weights)  # [B, N, D]
-        enhanced = self.norm3d(clouds.per_sample(self.point_proj3d(pn["point_features"])) + fused)
+        # LN(point projection + fused levels), the per-cloud projection added inside the same lookup
+        fused = multi_level_interpolate(neighbours, aligned, level_weights,
+                                        base=self.point_proj3d(pn["point_features"]), base_index=clouds.inverse)
+        enhanced = self.norm3d(fused)  # [B, N, D]
         sentence = None
         if self.sentence3d is not None:
             sentence = self.sentence3d(hidden.to(device), mask)

@@ -210,7 +210,8 @@ def interpolation_column_weights(idx: Tensor, weight: Tensor, num_sources: int) 
     return c / N
 
 
-def multi_level_interpolate(neighbours: list, level_features: list, level_weights: Tensor) -> Tensor:
+def multi_level_interpolate(neighbours: list, level_features: list, level_weights: Tensor,
+                            base: Tensor | None = None, base_index: Tensor | None = None) -> Tensor:
     """sum_l level_weights[:, l] * three_nn_interpolate(level l), as one weighted lookup.
 
     The same sum as interpolating every level to the N targets and mixing them (GAFM's fusion),
@@ -221,6 +222,10 @@ def multi_level_interpolate(neighbours: list, level_features: list, level_weight
         neighbours: L pairs (idx LongTensor [B, N, k_l], weight Tensor [B, N, k_l]) from three_nn_weights.
         level_features: L tensors [B, S_l, C].
         level_weights: Tensor  # [B, L] (differentiable: the gradient reaches it through the lookup weights).
+        base: optional Tensor  # [U, N, C] added to the result, row base_index[b] for sample b (a
+            per-cloud term such as GEAL's point projection, looked up in the same pass rather than
+            gathered to [B, N, C] and added).
+        base_index: LongTensor  # [B] with base: which row of base each sample adds.
 
     Returns:
         Tensor  # [B, N, C]
@@ -238,6 +243,14 @@ def multi_level_interpolate(neighbours: list, level_features: list, level_weight
         weights.append(weight.to(table.dtype) * level_weights[:, level, None, None])
         offset += features.shape[1]
     index = _flat_index(torch.cat(indices, dim=2), S_total).reshape(B * N, -1)
-    out = F.embedding_bag(index, table.reshape(B * S_total, C), mode="sum",
-                          per_sample_weights=torch.cat(weights, dim=2).reshape(B * N, -1))
+    weights = torch.cat(weights, dim=2).reshape(B * N, -1)
+    table = table.reshape(B * S_total, C)
+    if base is not None:
+        if base_index is None or base.dim() != 3 or base.shape[1:] != (N, C) or base_index.shape != (B,):
+            raise ValueError(f"multi_level_interpolate: base must be [U, {N}, {C}] with base_index [{B}]")
+        rows = B * S_total + base_index[:, None] * N + torch.arange(N, device=index.device)  # [B, N]
+        index = torch.cat([index, rows.reshape(B * N, 1)], dim=1)
+        weights = torch.cat([weights, weights.new_ones(B * N, 1)], dim=1)
+        table = torch.cat([table, base.reshape(-1, C).to(table.dtype)])
+    out = F.embedding_bag(index, table, mode="sum", per_sample_weights=weights)
     return out.reshape(B, N, C)

@@ -74,3 +74,16 @@ def test_cam_loss_is_the_mean_over_covered_pixels_of_the_normalised_splat():
     want = ((splat - target) ** 2)[covered].mean()
     assert torch.allclose(cam(pts, feats, grid), want, rtol=1e-5)
 
+
+
+def test_point_projection_is_its_conv1d_stack_values_and_gradients():
+    torch.manual_seed(0)
+    proj = PointProjection(12, (10, 6)).double().train()
+    x = torch.randn(3, 40, 12, dtype=torch.double, requires_grad=True)
+    want = proj.net(x.transpose(1, 2)).transpose(1, 2)  # the 1x1 convolutions over [B, C, N]
+    got = proj(x)
+    assert torch.allclose(got, want, atol=1e-12)
+    cotangent = torch.randn(want.shape, dtype=torch.double)
+    params = [p for p in proj.parameters()]
+    for a, b in zip(torch.autograd.grad(got, [x] + params, cotangent), torch.autograd.grad(want, [x] + params, cotangent)):
+        assert torch.allclose(a, b, atol=1e-10)

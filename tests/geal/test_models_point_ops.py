@@ -116,11 +116,22 @@ def test_multi_level_interpolate_is_the_weighted_sum_of_the_levels_values_and_gr
     assert torch.allclose(fused, reference, atol=1e-12)
     cotangent = torch.randn(fused.shape, generator=g, dtype=torch.double)
     got = torch.autograd.grad(fused, feats + [level_weights], cotangent)
-    want = torch.autograd.grad(reference, feats + [level_weights], cotangent)
+    want = torch.autograd.grad(reference, feats + [level_weights], cotangent, retain_graph=True)
     for a, b in zip(got, want):
         assert torch.allclose(a, b, atol=1e-12)
     with pytest.raises(ValueError, match="agree"):
         multi_level_interpolate(neighbours[:2], feats, level_weights)
+    # a per-cloud base term, looked up in the same pass: clouds 0 and 1 of two, for samples 0, 1, 0
+    base = torch.randn(2, 90, 6, generator=g, dtype=torch.double, requires_grad=True)
+    which = torch.tensor([0, 1, 0])
+    with_base = multi_level_interpolate(neighbours, feats, level_weights, base=base, base_index=which)
+    assert torch.allclose(with_base, reference + base[which], atol=1e-12)
+    got = torch.autograd.grad(with_base, [base, level_weights], cotangent)
+    want = torch.autograd.grad(reference + base[which], [base, level_weights], cotangent)
+    for a, b in zip(got, want):
+        assert torch.allclose(a, b, atol=1e-12)
+    with pytest.raises(ValueError, match="base"):
+        multi_level_interpolate(neighbours, feats, level_weights, base=base[:, :10], base_index=which)
 
 
 def test_interpolation_column_weights_give_the_mean_of_the_interpolation():
