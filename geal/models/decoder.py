@@ -54,7 +54,11 @@ class KernelDecoderLayer(nn.TransformerDecoderLayer):
     the 2048 points of a cloud, where projecting the memory dominated a training step."""
 
     def _mha_block(self, x: Tensor, mem: Tensor, attn_mask, key_padding_mask, is_causal: bool = False) -> Tensor:
-        if attn_mask is not None or key_padding_mask is not None or is_causal:
+        # attend_memory costs 2 H T N D + 2 T D^2 against 2 N D^2 + 2 T N D: it wins while the
+        # H*T query rows are fewer than D (the 3D decoder at the paper's width; not a narrow one
+        # decoding 40 tokens, nor the 2D decoder's 49-token grids).
+        cheaper = self.multihead_attn.num_heads * x.shape[1] < x.shape[2] and mem.shape[1] > x.shape[1]
+        if attn_mask is not None or key_padding_mask is not None or is_causal or not cheaper:
             return super()._mha_block(x, mem, attn_mask, key_padding_mask, is_causal)
         return self.dropout2(attend_memory(self.multihead_attn, x, mem))
 

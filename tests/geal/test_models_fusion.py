@@ -86,20 +86,27 @@ def test_decoder_dynamic_kernels_formula():
     assert torch.allclose(logits[0], expect0, atol=1e-5)
 
 
-@pytest.mark.parametrize("heads", [1, 4])
-def test_kernel_decoder_layer_equals_the_stock_layer_values_and_gradients(heads):
+@pytest.mark.parametrize("heads,tokens", [(1, 6), (4, 6), (4, 12)])
+def test_kernel_decoder_layer_equals_the_stock_layer_values_and_gradients(heads, tokens, monkeypatch):
+    import geal.models.decoder as decoder_module
+
+    calls = []
+    real = decoder_module.attend_memory
+    monkeypatch.setattr(decoder_module, "attend_memory", lambda *a: calls.append(1) or real(*a))
     torch.manual_seed(0)
     stock = nn.TransformerDecoderLayer(32, heads, 48, 0.1, batch_first=True).double().eval()
     ours = KernelDecoderLayer(32, heads, 48, 0.1, batch_first=True).double().eval()
     ours.load_state_dict(stock.state_dict())  # same parameters, same keys
     g = torch.Generator().manual_seed(1)
-    text = torch.randn(3, 6, 32, generator=g, dtype=torch.double, requires_grad=True)
+    text = torch.randn(3, tokens, 32, generator=g, dtype=torch.double, requires_grad=True)
     memory = torch.randn(3, 70, 32, generator=g, dtype=torch.double, requires_grad=True)
-    padding = torch.zeros(3, 6, dtype=torch.bool)
+    padding = torch.zeros(3, tokens, dtype=torch.bool)
     padding[1, 4:] = True
     want = stock(text, memory, tgt_key_padding_mask=padding)
     got = ours(text, memory, tgt_key_padding_mask=padding)
     assert torch.allclose(got, want, atol=1e-12)
+    # the memory-side attention where heads x tokens < width (24 < 32), torch's own otherwise (48)
+    assert bool(calls) == (heads * tokens < 32)
     cotangent = torch.randn(want.shape, generator=g, dtype=torch.double)
     inputs = [text, memory] + list(stock.parameters())
     want_grads = torch.autograd.grad(want, inputs, cotangent)
