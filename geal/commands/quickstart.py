@@ -458,7 +458,7 @@ def run(args) -> int:
         "Training uses the *unseen* setting's split: the held-out object-affordance pairs (SPEC §5) are "
         "removed from training and validation. **Seen** = test samples of the trained pairs, **unseen** = "
         "test samples of the held-out pairs. The model is the best stage-2 epoch on the validation split "
-        f"(epoch {results[2].best_epoch}, val aIoU {100 * (results[2].best_metric or 0):.1f}%); test is never "
+        f"(epoch {results[2].best_epoch}, val AUC {100 * (results[2].best_metric or 0):.1f}%); test is never "
         "used for selection. Scores come from the 3D branch alone (inference path).", "",
         f"Samples: train {train_size}, validation {val_size}, seen test {len(seen_test)}, "
         f"unseen test {len(unseen_test)}.", "",
@@ -495,7 +495,7 @@ def run(args) -> int:
         lines += [f"_At most {args.max_corrupt_samples} samples per corrupted set were evaluated._", ""]
     lines += [f"![{os.path.splitext(os.path.basename(p))[0]}]({os.path.basename(p)})" for p in pictures] + [""]
     lines += [
-              "## Training", "", "| stage | epochs | best epoch | best val aIoU % | feature cache hits / misses |",
+              "## Training", "", "| stage | epochs | best epoch | best val AUC % | feature cache hits / misses |",
               "|---|---:|---:|---:|---|"]
     for stage, result in results.items():
         best = "—" if result.best_metric is None else f"{100 * result.best_metric:.1f}"

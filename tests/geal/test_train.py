@@ -68,10 +68,10 @@ def test_stage1_writes_checkpoints_logs_and_selects_on_validation(stage1_run):
     epochs = read_csv(folder / "epochs.csv")
     assert [row["epoch"] for row in epochs] == [1, 2]
     assert all(row["val_aiou"] is not None and 0 <= row["val_aiou"] <= 1 for row in epochs)
-    best_row = max(epochs, key=lambda row: row["val_aiou"])  # first of equal values wins, as in training
+    best_row = max(epochs, key=lambda row: row["val_auc"])  # first of equal values wins, as in training
     best = load_checkpoint(folder / "best.pt")
     assert best["epoch"] == best_row["epoch"] == result.best_epoch
-    assert best["best_metric"] == pytest.approx(best_row["val_aiou"])
+    assert best["best_metric"] == pytest.approx(best_row["val_auc"])
     last = load_checkpoint(folder / "last.pt")
     assert (last["stage"], last["epoch"], last["step"]) == (1, 2, 0)
     assert last["scheduler"]["last_epoch"] == 2
