@@ -91,7 +91,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> projection_ewa(
   at::Tensor means2d = at::empty({c.S, c.C, c.N, 2}, opts);
   at::Tensor conics = at::empty({c.S, c.C, c.N, 3}, opts);
   at::Tensor depths = at::empty({c.S, c.C, c.N}, opts);
-  at::Tensor radii = at::empty({c.S, c.C, c.N}, opts.dtype(at::kInt));
+  at::Tensor radii = at::empty({c.S, c.C, c.N, 2}, opts.dtype(at::kInt));
   AT_DISPATCH_FLOATING_TYPES(c.means.scalar_type(), "projection_ewa", [&] {
     const auto a = make_args<scalar_t>(c, width, height, eps2d, near_plane, far_plane);
     cpu::projection_forward(a, means2d.data_ptr<scalar_t>(), conics.data_ptr<scalar_t>(),

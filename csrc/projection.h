@@ -15,10 +15,11 @@ namespace geal_splat {
 //   covars   [S, N, 3, 3] world covariances; used instead of quats/scales when given
 //   viewmats [S, C, 4, 4] world-to-camera, OpenCV axes
 //   Ks       [S, C, 3, 3] pinhole intrinsics
-//   width, height: image size (sets the Jacobian clamp 1.3 tan(half fov))
+//   width, height: image size (with cx, cy: gsplat's Jacobian clamp, SPEC §2)
 //   eps2d: added to Sigma2D's diagonal; near_plane/far_plane: cull tz outside [near, far]
 // Returns means2d [S, C, N, 2], conics [S, C, N, 3] (a, b, c of Sigma2D^-1 = [[a, b], [b, c]]),
-// depths [S, C, N] (camera tz), radii [S, C, N] int32 (ceil(3 sqrt(lambda_max)), 0 = culled).
+// depths [S, C, N] (camera tz), radii [S, C, N, 2] int32 (gsplat's per-axis ceil(3.33 sigma),
+// 0 = culled or off screen).
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> projection_ewa(
     const at::Tensor& means, const c10::optional<at::Tensor>& quats, const c10::optional<at::Tensor>& scales,
     const c10::optional<at::Tensor>& covars, const at::Tensor& viewmats, const at::Tensor& Ks, int64_t width,

@@ -30,10 +30,22 @@ from torch.utils.checkpoint import checkpoint
 ALPHA_MAX = 0.99  # α = min(0.99, o·exp(−σ))
 ALPHA_MIN = 1.0 / 255.0  # a Gaussian with α < 1/255 at a pixel is skipped there
 T_MIN = 1e-4  # the pixel stops before a Gaussian when T·(1−α) < 1e-4
-FOV_CLAMP = 1.3  # tx/tz, ty/tz are clamped to ±1.3·tan(half fov) when building J
+# tx/tz is clamped to [−(cx/fx + 0.3·tanx), (W − cx)/fx + 0.3·tanx], tanx = ½W/fx, when building J
+# (likewise ty/tz with cy, H, fy): gsplat's rule; ±1.3·tan(half fov) when cx = W/2.
+FOV_MARGIN = 0.3
+RADIUS_SIGMAS = 3.33  # gsplat's per-axis radius: ceil(3.33·sqrt(Σ2D diagonal))
 ED_MIN_ALPHA = 1e-10  # expected depth divides by max(alpha, 1e-10)
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
+RASTERIZE_MODES = ("classic", "antialiased")
+
+# Real spherical-harmonics basis constants (degrees 0..3), the convention of 3DGS and gsplat.
+SH_C0 = 0.28209479177387814
+SH_C1 = 0.4886025119029199
+SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
+SH_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
+         1.445305721320277, -0.5900435899266435)
+MAX_SH_DEGREE = 3
 
 # covars are accepted when symmetric positive semi-definite within this relative tolerance.
 COVARIANCE_TOLERANCE = 1e-5
@@ -103,11 +115,14 @@ def project_gaussians(
     near_plane: float = 0.01,
     far_plane: float = 1e10,
     eps2d: float = 0.3,
+    radius_clip: float = 0.0,
+    calc_compensations: bool = False,
 ) -> dict:
     """EWA projection of 3D Gaussians into every camera (SPEC §2), densely and differentiably.
 
     Culled Gaussians (tz outside [near, far], det(Σ2D) ≤ 0, or det, conic or 2D mean overflowing
-    the dtype) get ``valid`` False, radius 0 and
+    the dtype; off screen: the box mean2d ± radii misses the image; both radii ≤ radius_clip) get
+    ``valid`` False, radii 0 and
     zero means2d / conics; their computations use safe placeholder values so no NaN reaches autograd.
 
     Args:
@@ -123,8 +138,10 @@ def project_gaussians(
         dict with
         ``means2d`` [..., C, N, 2], ``depths`` [..., C, N] (camera tz, also for culled ones),
         ``conics`` [..., C, N, 3] (upper triangle a, b, c of Σ2D⁻¹ = [[a, b], [b, c]]),
-        ``covars2d`` [..., C, N, 3] (Σ2D's a, b, c), ``radii`` [..., C, N] int32
-        (ceil of 3·sqrt(largest eigenvalue of Σ2D), 0 when culled), ``valid`` [..., C, N] bool.
+        ``covars2d`` [..., C, N, 3] (Σ2D's a, b, c), ``radii`` [..., C, N, 2] int32
+        (gsplat's per-axis ceil(3.33·sqrt(Σ2D_xx)), ceil(3.33·sqrt(Σ2D_yy)); 0 when culled),
+        ``valid`` [..., C, N] bool, and ``compensations`` [..., C, N] (sqrt(det(Σ2D − eps2d·I) /
+        det(Σ2D)), clamped at 0; the antialiased mode's opacity factor) when ``calc_compensations``.
     """
     rot_w = viewmats[..., :3, :3]  # [..., C, 3, 3]
     tvec = viewmats[..., :3, 3]  # [..., C, 3]
@@ -139,12 +156,12 @@ def project_gaussians(
     cx = Ks[..., 0, 2][..., None]
     cy = Ks[..., 1, 2][..., None]
 
-    # Clamp the direction used by J to 1.3 x the half-fov tangent (far off-screen Gaussians
-    # otherwise get absurd footprints); mean2d uses the unclamped direction.
-    lim_x = FOV_CLAMP * (0.5 * width) / fx
-    lim_y = FOV_CLAMP * (0.5 * height) / fy
-    ux = torch.minimum(torch.maximum(tx / tz_safe, -lim_x), lim_x)
-    uy = torch.minimum(torch.maximum(ty / tz_safe, -lim_y), lim_y)
+    # Clamp the direction used by J to the image's tangent range widened by 0.3 x the half-fov
+    # tangent on each side, gsplat's rule (far off-screen Gaussians otherwise get absurd
+    # footprints); mean2d uses the unclamped direction.
+    tan_x, tan_y = 0.5 * width / fx, 0.5 * height / fy
+    ux = torch.minimum(torch.maximum(tx / tz_safe, -(cx / fx + FOV_MARGIN * tan_x)), (width - cx) / fx + FOV_MARGIN * tan_x)
+    uy = torch.minimum(torch.maximum(ty / tz_safe, -(cy / fy + FOV_MARGIN * tan_y)), (height - cy) / fy + FOV_MARGIN * tan_y)
     zero = torch.zeros_like(tz_safe)
     jac = torch.stack(
         [fx / tz_safe, zero, -fx * ux / tz_safe, zero, fy / tz_safe, -fy * uy / tz_safe], dim=-1
@@ -163,6 +180,19 @@ def project_gaussians(
         finite = torch.isfinite(det) & torch.isfinite(means2d).all(-1)
         finite &= torch.isfinite(torch.stack([c / det, -b / det, a / det], dim=-1)).all(-1)
     valid = depth_ok & (det > 0) & finite
+    with torch.no_grad():
+        # gsplat's radii: per axis, from Σ2D's diagonal; 0 off screen (the box misses the image; no
+        # pixel centre there gets α ≥ 1/255 when o ≤ 1, as 3.33 > sqrt(2 ln 255)) and when both
+        # radii are within radius_clip.
+        sd = torch.sqrt(torch.clamp(torch.stack([a, c], dim=-1), min=0.0))
+        radii = torch.ceil(RADIUS_SIGMAS * sd)
+        radii = torch.where(torch.isfinite(radii), radii, torch.zeros_like(radii))
+        m2 = means2d.detach()
+        inside = ((m2[..., 0] + radii[..., 0] > 0) & (m2[..., 0] - radii[..., 0] < width)
+                  & (m2[..., 1] + radii[..., 1] > 0) & (m2[..., 1] - radii[..., 1] < height))
+        big_enough = (radii[..., 0] > radius_clip) | (radii[..., 1] > radius_clip)
+        valid = valid & inside & big_enough
+        radii = torch.where(valid[..., None], radii, torch.zeros_like(radii)).to(torch.int32)
     # The conic through a matrix inverse: its backward, -Q G Q, stays finite where the conic is,
     # while differentiating c / det goes through 1 / det^2 (Inf in float32 for tiny footprints).
     eye = torch.eye(2, dtype=a.dtype).expand(a.shape + (2, 2))
@@ -172,13 +202,7 @@ def project_gaussians(
     conics = torch.where(valid[..., None], conics, torch.zeros_like(conics))
     means2d = torch.where(valid[..., None], means2d, torch.zeros_like(means2d))
 
-    with torch.no_grad():
-        half_trace = 0.5 * (a + c)
-        lam_max = half_trace + torch.sqrt(torch.clamp(half_trace * half_trace - det, min=0.0))
-        radii = torch.ceil(3.0 * torch.sqrt(torch.clamp(lam_max, min=0.0)))
-        radii = torch.where(valid, radii, torch.zeros_like(radii)).to(torch.int32)
-
-    return {
+    out = {
         "means2d": means2d,
         "depths": tz,
         "conics": conics,
@@ -186,6 +210,52 @@ def project_gaussians(
         "radii": radii,
         "valid": valid,
     }
+    if calc_compensations:
+        # Mip-Splatting's factor for the eps2d dilation: the 2D Gaussian's integral before / after.
+        det_orig = (a - eps2d) * (c - eps2d) - b * b
+        det_pos = torch.where(valid, det, torch.ones_like(det))
+        comp = torch.sqrt(torch.clamp(det_orig / det_pos, min=0.0))
+        out["compensations"] = torch.where(valid, comp, torch.zeros_like(comp))
+    return out
+
+
+def spherical_harmonics(
+    degree: int,
+    dirs: Tensor,  # [..., 3], any non-zero length (normalised here)
+    coeffs: Tensor,  # [..., K, 3], K >= (degree + 1)^2
+) -> Tensor:
+    """Colour from real spherical-harmonics coefficients along view directions (3DGS / gsplat basis).
+
+    Bands above ``degree`` are ignored. Differentiable in ``dirs`` and ``coeffs``. The result is the raw
+    SH value (gsplat's rasterization then adds 0.5 and clamps at 0).
+
+    Returns:
+        Tensor  # [..., 3]
+    """
+    if not 0 <= degree <= MAX_SH_DEGREE:
+        raise ValueError(f"sh_degree must be in 0..{MAX_SH_DEGREE}, got {degree}")
+    if coeffs.shape[-2] < (degree + 1) ** 2:
+        raise ValueError(f"sh_degree {degree} needs {(degree + 1) ** 2} coefficients, got {coeffs.shape[-2]}")
+    out = SH_C0 * coeffs[..., 0, :]
+    if degree == 0:
+        return out
+    norm = dirs.norm(dim=-1, keepdim=True)
+    d = dirs / torch.where(norm > 0, norm, torch.ones_like(norm))
+    x, y, z = (d[..., i : i + 1] for i in range(3))
+    out = out + SH_C1 * (-y * coeffs[..., 1, :] + z * coeffs[..., 2, :] - x * coeffs[..., 3, :])
+    if degree == 1:
+        return out
+    xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+    basis2 = (xy, yz, 2 * zz - xx - yy, xz, xx - yy)
+    for k, (cst, b) in enumerate(zip(SH_C2, basis2)):
+        out = out + cst * b * coeffs[..., 4 + k, :]
+    if degree == 2:
+        return out
+    basis3 = (y * (3 * xx - yy), xy * z, y * (4 * zz - xx - yy), z * (2 * zz - 3 * xx - 3 * yy), x * (4 * zz - xx - yy),
+              z * (xx - yy), x * (xx - 3 * yy))
+    for k, (cst, b) in enumerate(zip(SH_C3, basis3)):
+        out = out + cst * b * coeffs[..., 9 + k, :]
+    return out
 
 
 def _composite_chunk(pix, means2d, conics, opac, feats, topk):
@@ -331,49 +401,95 @@ def _check(cond: bool, message: str) -> None:
         raise ValueError(message)
 
 
+def camera_positions(viewmats: Tensor) -> Tensor:
+    """World-space camera centres −Rᵀ·tvec of world-to-camera matrices (differentiable).
+
+    Args:
+        viewmats: Tensor  # [..., C, 4, 4]
+
+    Returns:
+        Tensor  # [..., C, 3]
+    """
+    rot = viewmats[..., :3, :3]
+    return -(rot.transpose(-1, -2) @ viewmats[..., :3, 3:4])[..., 0]
+
+
+def sh_colors(sh_degree: int, means: Tensor, colors: Tensor, viewmats: Tensor) -> Tensor:
+    """Per-camera colours from SH coefficients, gsplat's rule: max(SH(μ − camera centre) + 0.5, 0).
+
+    Args:
+        sh_degree: bands used (0..3).
+        means: Tensor  # [..., N, 3]
+        colors: Tensor  # [..., N, K, 3] or [..., C, N, K, 3]
+        viewmats: Tensor  # [..., C, 4, 4]
+
+    Returns:
+        Tensor  # [..., C, N, 3]
+    """
+    dirs = means[..., None, :, :] - camera_positions(viewmats)[..., :, None, :]  # [..., C, N, 3]
+    coeffs = colors if colors.dim() == means.dim() + 2 else colors[..., None, :, :, :]
+    sh = spherical_harmonics(sh_degree, dirs, coeffs)
+    return torch.clamp_min(sh + 0.5, 0.0).expand(dirs.shape)  # degree 0 does not depend on dirs
+
+
 def rasterization(
     means: Tensor,  # [..., N, 3]
     quats: Optional[Tensor],  # [..., N, 4] (w, x, y, z)
     scales: Optional[Tensor],  # [..., N, 3]
     opacities: Tensor,  # [..., N]
-    colors: Tensor,  # [..., N, D] or [..., C, N, D]
+    colors: Optional[Tensor],  # [..., (C,) N, D] or SH [..., (C,) N, K, 3]; None in "D" / "ED"
     viewmats: Tensor,  # [..., C, 4, 4]
     Ks: Tensor,  # [..., C, 3, 3]
     width: int,
     height: int,
     near_plane: float = 0.01,
     far_plane: float = 1e10,
+    radius_clip: float = 0.0,
     eps2d: float = 0.3,
+    sh_degree: Optional[int] = None,
+    packed: bool = False,
+    tile_size: int = 16,
     backgrounds: Optional[Tensor] = None,  # [..., C, D]
     render_mode: str = "RGB",
-    tile_size: int = 16,
-    topk: int = 0,
+    rasterize_mode: str = "classic",
     covars: Optional[Tensor] = None,  # [..., N, 3, 3], replaces quats and scales
+    *,
+    topk: int = 0,
     checkpoint_chunks: bool = True,
 ):
-    """Dense reference of ``geal_splat.rasterization`` (same signature, same outputs; slow).
+    """Dense reference of ``geal_splat.rasterization`` (gsplat's argument order; slow).
 
     Args:
         means, quats, scales, opacities: the Gaussians; quats are normalised here.
-        colors: per-Gaussian channels (any D ≥ 1), shared by cameras or per camera.
-        viewmats, Ks: cameras (world-to-camera, OpenCV axes; pinhole intrinsics).
+        colors: per-Gaussian channels (any D ≥ 1), shared by cameras or per camera; with
+            ``sh_degree`` SH coefficients [..., (C,) N, K, 3]; may be None in "D" and "ED".
+        viewmats, Ks: cameras (world-to-camera, OpenCV axes; pinhole intrinsics). Gradients reach
+            viewmats by autograd.
         width, height: image size in pixels.
         near_plane, far_plane, eps2d: projection settings (SPEC §2).
+        radius_clip: Gaussians whose two radii are both ≤ radius_clip are culled.
+        sh_degree: colours from SH bands 0..sh_degree evaluated towards each camera (gsplat:
+            max(SH + 0.5, 0)).
+        packed: ignored (the oracle's meta is always [..., C, N, ...]).
+        tile_size: ignored (the oracle is dense); accepted for signature compatibility.
         backgrounds: colour behind the Gaussians, one per camera; the depth channel's background
             is 0. Not used in the depth-only modes "D" and "ED".
         render_mode: "RGB" (the D channels), "D" (accumulated depth Σ tzᵢαᵢTᵢ), "ED" (expected
             depth, divided by max(alpha, 1e-10)), "RGB+D", "RGB+ED" (channels, then depth).
-        tile_size: ignored (the oracle is dense); accepted for signature compatibility.
-        topk: per-pixel number of top contributors to report in meta.
+        rasterize_mode: "classic", or "antialiased" (opacities times the per-camera compensation
+            sqrt(det(Σ2D − eps2d·I) / det(Σ2D))).
         covars: optional world-space covariances used instead of quats and scales.
+        topk: per-pixel number of top contributors to report in meta.
         checkpoint_chunks: see :func:`composite_dense`.
 
     Returns:
         (render_colors [..., C, H, W, D'] with D' = D, 1 or D + 1 by mode,
          render_alphas [..., C, H, W, 1],
-         meta dict: means2d, depths, conics, radii, valid, and topk_ids / topk_weights when topk > 0)
+         meta dict: means2d, depths, conics, radii [..., C, N, 2], valid, opacities (per camera),
+         and topk_ids / topk_weights when topk > 0)
     """
     _check(render_mode in RENDER_MODES, f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
+    _check(rasterize_mode in RASTERIZE_MODES, f"rasterize_mode must be one of {RASTERIZE_MODES}, got {rasterize_mode!r}")
     _check(means.dim() >= 2 and means.shape[-1] == 3, f"means must be [..., N, 3], got {tuple(means.shape)}")
     batch = means.shape[:-2]
     n_gauss = means.shape[-2]
@@ -396,6 +512,15 @@ def rasterization(
             raise ValueError(f"covars must hold symmetric positive semi-definite 3x3 matrices (relative tolerance "
                              f"{COVARIANCE_TOLERANCE:g}); matrix {int(bad.nonzero()[0, 0])} (flat index over the "
                              f"leading dims) is not")
+    depth_only = render_mode in ("D", "ED")
+    if colors is None:
+        _check(depth_only, f"colors may be None only in the depth-only modes 'D' and 'ED', not {render_mode!r}")
+        colors = means.new_zeros(batch + (n_gauss, 1))
+    elif sh_degree is not None:
+        _check(colors.dim() in (means.dim() + 1, means.dim() + 2) and colors.shape[-1] == 3
+               and colors.shape[:-2] in (batch + (n_gauss,), batch + (n_cam, n_gauss)),
+               f"with sh_degree, colors must be [..., N, K, 3] or [..., C, N, K, 3], got {tuple(colors.shape)}")
+        colors = sh_colors(int(sh_degree), means, colors, viewmats)
     if colors.dim() == means.dim():
         _check(colors.shape[:-1] == batch + (n_gauss,), f"colors must be [..., N, D] or [..., C, N, D], got {tuple(colors.shape)}")
         colors = colors.unsqueeze(-3).expand(batch + (n_cam,) + colors.shape[-2:])
@@ -405,9 +530,13 @@ def rasterization(
     n_chan = colors.shape[-1]
     _check(n_chan >= 1, "colors must have at least one channel")
 
-    proj = project_gaussians(means, covars, viewmats, Ks, int(width), int(height), near_plane, far_plane, eps2d)
+    proj = project_gaussians(means, covars, viewmats, Ks, int(width), int(height), near_plane, far_plane, eps2d,
+                             radius_clip=radius_clip, calc_compensations=rasterize_mode == "antialiased")
+    opac_cam = opacities.unsqueeze(-2).expand(batch + (n_cam, n_gauss))
+    if rasterize_mode == "antialiased":
+        opac_cam = opac_cam * proj["compensations"]
     depth = proj["depths"][..., None]  # [..., C, N, 1]
-    if render_mode in ("D", "ED"):
+    if depth_only:
         feats, bg = depth, None
     elif render_mode == "RGB":
         feats, bg = colors, backgrounds
@@ -418,7 +547,7 @@ def rasterization(
         _check(bg.shape == batch + (n_cam, feats.shape[-1]),
                f"backgrounds must be {tuple(batch + (n_cam, n_chan))}, got {tuple(backgrounds.shape)}")
 
-    comp = composite_dense(proj["means2d"], proj["conics"], proj["depths"], proj["valid"], opacities, feats,
+    comp = composite_dense(proj["means2d"], proj["conics"], proj["depths"], proj["valid"], opac_cam, feats,
                            int(width), int(height), bg, int(topk), checkpoint_chunks)
     render, alphas = comp["colors"], comp["alphas"]
     if render_mode in ("ED", "RGB+ED"):
@@ -426,7 +555,7 @@ def rasterization(
         render = torch.cat([render[..., :-1], expected], dim=-1)
 
     meta = {k: proj[k] for k in ("means2d", "depths", "conics", "radii", "valid")}
-    meta.update(width=int(width), height=int(height), n_cameras=n_cam, tile_size=tile_size)
+    meta.update(opacities=opac_cam, width=int(width), height=int(height), n_cameras=n_cam, tile_size=tile_size)
     if topk > 0:
         meta["topk_ids"] = comp["topk_ids"]
         meta["topk_weights"] = comp["topk_weights"]

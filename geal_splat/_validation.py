@@ -100,12 +100,24 @@ def check_covariances(x: Tensor, name: str) -> None:
                          f"{COVARIANCE_TOLERANCE:g}); matrix {bad} (flat index over the leading dims) is {m}")
 
 
+RASTERIZE_MODES = ("classic", "antialiased")
+MAX_SH_DEGREE = 3
+
+
+def check_bool(x, name: str) -> bool:
+    if not isinstance(x, bool):
+        raise TypeError(f"{name} must be a bool, got {type(x).__name__}")
+    return x
+
+
 def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane,
-                                  far_plane, eps2d, backgrounds, render_mode, tile_size, topk, covars) -> dict:
+                                  far_plane, eps2d, backgrounds, render_mode, tile_size, topk, covars,
+                                  radius_clip=0.0, sh_degree=None, rasterize_mode="classic") -> dict:
     """Checks every argument of :func:`geal_splat.rasterization`.
 
     Returns:
-        dict with batch (tuple), N, C, D, per_camera_colors (bool) and the parsed scalars.
+        dict with batch (tuple), N, C, D (channels rendered: 3 with sh_degree, 0 when colors is None),
+        per_camera_colors (bool) and the parsed scalars.
     """
     means = check_tensor(means, "means", None)
     dtype = means.dtype
@@ -130,6 +142,13 @@ def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewm
         raise ValueError(f"near_plane must be < far_plane, got {near_plane} and {far_plane}")
     if eps2d < 0:
         raise ValueError(f"eps2d must be >= 0, got {eps2d}")
+    radius_clip = check_float(radius_clip, "radius_clip")
+    if not isinstance(rasterize_mode, str) or rasterize_mode not in RASTERIZE_MODES:
+        raise ValueError(f"rasterize_mode must be one of {RASTERIZE_MODES}, got {rasterize_mode!r}")
+    if sh_degree is not None:
+        sh_degree = check_int(sh_degree, "sh_degree", 0)
+        if sh_degree > MAX_SH_DEGREE:
+            raise ValueError(f"sh_degree must be in 0..{MAX_SH_DEGREE}, got {sh_degree}")
 
     viewmats = check_tensor(viewmats, "viewmats", dtype)
     if viewmats.dim() != len(batch) + 3 or tuple(viewmats.shape[:-3]) != batch or viewmats.shape[-2:] != (4, 4):
@@ -154,18 +173,39 @@ def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewm
     opacities = check_tensor(opacities, "opacities", dtype)
     check_shape(opacities, "opacities", batch + (N,), "[..., N]")
 
-    colors = check_tensor(colors, "colors", dtype)
-    if colors.dim() == len(batch) + 2 and tuple(colors.shape[:-1]) == batch + (N,):
-        per_camera = False
-    elif colors.dim() == len(batch) + 3 and tuple(colors.shape[:-1]) == batch + (C, N):
-        per_camera = True
+    per_camera = False
+    if colors is None:
+        if render_mode not in ("D", "ED"):
+            raise ValueError(f"colors may be None only in the depth-only render modes 'D' and 'ED', not {render_mode!r}")
+        D = 0
+    elif sh_degree is not None:
+        colors = check_tensor(colors, "colors", dtype)
+        if colors.dim() == len(batch) + 3 and tuple(colors.shape[:-2]) == batch + (N,) and colors.shape[-1] == 3:
+            per_camera = False
+        elif colors.dim() == len(batch) + 4 and tuple(colors.shape[:-2]) == batch + (C, N) and colors.shape[-1] == 3:
+            per_camera = True
+        else:
+            raise ValueError(f"with sh_degree, colors must have shape [..., N, K, 3] = {batch + (N,)} + (K, 3) or "
+                             f"[..., C, N, K, 3] = {batch + (C, N)} + (K, 3), got {_shape(colors)}")
+        if colors.shape[-2] < (sh_degree + 1) ** 2:
+            raise ValueError(f"sh_degree {sh_degree} needs K >= {(sh_degree + 1) ** 2} SH coefficients in colors, "
+                             f"got K = {colors.shape[-2]}")
+        D = 3
     else:
-        raise ValueError(f"colors must have shape [..., N, D] = {batch + (N,)} + (D,) or [..., C, N, D] = "
-                         f"{batch + (C, N)} + (D,), got {_shape(colors)}")
-    D = colors.shape[-1]
-    if D == 0:
-        raise ValueError("colors must have at least one channel (D >= 1), got D = 0")
+        colors = check_tensor(colors, "colors", dtype)
+        if colors.dim() == len(batch) + 2 and tuple(colors.shape[:-1]) == batch + (N,):
+            per_camera = False
+        elif colors.dim() == len(batch) + 3 and tuple(colors.shape[:-1]) == batch + (C, N):
+            per_camera = True
+        else:
+            raise ValueError(f"colors must have shape [..., N, D] = {batch + (N,)} + (D,) or [..., C, N, D] = "
+                             f"{batch + (C, N)} + (D,), got {_shape(colors)}")
+        D = colors.shape[-1]
+        if D == 0:
+            raise ValueError("colors must have at least one channel (D >= 1), got D = 0")
 
+    if backgrounds is not None and render_mode in ("D", "ED"):
+        backgrounds = None  # not used by the depth-only modes (gsplat ignores them too)
     if backgrounds is not None:
         backgrounds = check_tensor(backgrounds, "backgrounds", dtype)
         check_shape(backgrounds, "backgrounds", batch + (C, D), "[..., C, D]")
@@ -181,4 +221,5 @@ def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewm
         check_covariances(covars, "covars")
 
     return dict(batch=batch, N=N, C=C, D=D, per_camera_colors=per_camera, width=width, height=height,
-                near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, tile_size=int(tile_size), topk=topk)
+                near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, tile_size=int(tile_size), topk=topk,
+                radius_clip=radius_clip, sh_degree=sh_degree)

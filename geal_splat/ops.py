@@ -39,7 +39,7 @@ def _projection_fake(means, quats, scales, covars, viewmats, Ks, width, height, 
         means.new_empty((S, C, N, 2)),
         means.new_empty((S, C, N, 3)),
         means.new_empty((S, C, N)),
-        means.new_empty((S, C, N), dtype=torch.int32),
+        means.new_empty((S, C, N, 2), dtype=torch.int32),
     )
 
 
@@ -128,7 +128,8 @@ def project(
 
     Returns:
         means2d [S, C, N, 2], conics [S, C, N, 3] (a, b, c of Σ2D⁻¹ = [[a, b], [b, c]]),
-        depths [S, C, N] (camera tz), radii [S, C, N] int32 (0 where culled).
+        depths [S, C, N] (camera tz), radii [S, C, N, 2] int32 (gsplat's per-axis ceil(3.33·σ);
+        0 where culled or off screen; :func:`intersect_tiles` takes ``radii.amax(-1)``).
     """
     return _ops.projection_ewa(means, quats, scales, covars, viewmats, Ks, int(width), int(height), float(eps2d),
                                float(near_plane), float(far_plane))

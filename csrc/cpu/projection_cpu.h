@@ -181,13 +181,15 @@ inline void camera_lanes(const ProjectionArgs<T>& a, int64_t s, int64_t c, const
   }
   ct.fx = K[0]; ct.fy = K[4]; ct.cx = K[2]; ct.cy = K[5];
   const V tz = ct.t[2];
-  const T lim_x = T(kFovClamp) * (T(0.5) * T(a.width)) / ct.fx;
-  const T lim_y = T(kFovClamp) * (T(0.5) * T(a.height)) / ct.fy;
+  // gsplat's clamp: [-(cx/fx + 0.3 tan), (W - cx)/fx + 0.3 tan], tan = W / (2 fx) (likewise y).
+  const T tan_x = (T(0.5) * T(a.width)) / ct.fx, tan_y = (T(0.5) * T(a.height)) / ct.fy;
+  const T lo_x = -(ct.cx / ct.fx + T(kFovMargin) * tan_x), hi_x = (T(a.width) - ct.cx) / ct.fx + T(kFovMargin) * tan_x;
+  const T lo_y = -(ct.cy / ct.fy + T(kFovMargin) * tan_y), hi_y = (T(a.height) - ct.cy) / ct.fy + T(kFovMargin) * tan_y;
   const V rx = ct.t[0] / tz, ry = ct.t[1] / tz;
-  ct.ux = L::min(L::max(rx, V{} - lim_x), V{} + lim_x);
-  ct.uy = L::min(L::max(ry, V{} - lim_y), V{} + lim_y);
-  ct.ux_free = (rx >= -lim_x) & (rx <= lim_x);
-  ct.uy_free = (ry >= -lim_y) & (ry <= lim_y);
+  ct.ux = L::min(L::max(rx, V{} + lo_x), V{} + hi_x);
+  ct.uy = L::min(L::max(ry, V{} + lo_y), V{} + hi_y);
+  ct.ux_free = (rx >= lo_x) & (rx <= hi_x);
+  ct.uy_free = (ry >= lo_y) & (ry <= hi_y);
   ct.J0 = ct.fx / tz; ct.J2 = -ct.fx * ct.ux / tz;
   ct.J4 = ct.fy / tz; ct.J5 = -ct.fy * ct.uy / tz;
   const T* Rw = ct.Rw;
@@ -247,8 +249,9 @@ void for_each_gaussian_block(const ProjectionArgs<T>& a, int64_t gaussians_per_c
 }
 
 // Forward. Outputs: means2d [S,C,N,2], conics [S,C,N,3] (a, b, c of Sigma2D^-1 = [[a,b],[b,c]]),
-// depths [S,C,N] (camera tz, also for culled ones), radii [S,C,N] (ceil(3 sqrt(lambda_max)),
-// 0 when culled by near/far or det <= 0). Culled Gaussians get zero means2d and conics.
+// depths [S,C,N] (camera tz, also for culled ones), radii [S,C,N,2] (gsplat's per-axis
+// ceil(3.33 sqrt(Sigma2D_xx)), ceil(3.33 sqrt(Sigma2D_yy)); both 0 when culled by near/far,
+// det <= 0 or off screen). Culled Gaussians (not off-screen ones) get zero means2d and conics.
 // Work items: W Gaussians of one scene through all its cameras (the world covariance once).
 template <typename T, typename ParallelFor>
 void projection_forward(const ProjectionArgs<T>& a, T* means2d, T* conics, T* depths, int32_t* radii, ParallelFor&& pf) {
@@ -262,18 +265,26 @@ void projection_forward(const ProjectionArgs<T>& a, T* means2d, T* conics, T* de
       const V tz = ct.t[2], zero = {};
       const V m2x = ct.valid ? ct.m2x : zero, m2y = ct.valid ? ct.m2y : zero;
       const V qa = ct.valid ? ct.qa : zero, qb = ct.valid ? ct.qb : zero, qc = ct.valid ? ct.qc : zero;
-      const V half_trace = T(0.5) * (ct.ca + ct.cc);
-      const V lam = half_trace + L::sqrt(L::max(half_trace * half_trace - ct.det, zero));
-      // Scatter to [S, C, N, ...]; the radius in double, one Gaussian at a time.
+      // Scatter to [S, C, N, ...]; the radii in double, one Gaussian at a time.
       const int64_t idx0 = (s * a.C + c) * a.N + n0;
       for (int j = 0; j < count; ++j) {
         const int64_t idx = idx0 + j;
         depths[idx] = tz[j];
         means2d[idx * 2 + 0] = m2x[j]; means2d[idx * 2 + 1] = m2y[j];
         conics[idx * 3 + 0] = qa[j]; conics[idx * 3 + 1] = qb[j]; conics[idx * 3 + 2] = qc[j];
-        const double r = std::ceil(3.0 * std::sqrt(std::max(double(lam[j]), 0.0)));
-        // r < 2^31 is false for NaN too (converting NaN or >= 2^31 to int32 is undefined).
-        radii[idx] = ct.valid[j] ? (r < 2147483647.0 ? int32_t(r) : int32_t(2147483647)) : 0;
+        // gsplat's radii: per axis, ceil(3.33 sqrt(Sigma2D diagonal)); r < 2^31 is false for NaN
+        // too (converting NaN or >= 2^31 to int32 is undefined).
+        const double rx = std::ceil(kRadiusSigmas * std::sqrt(std::max(double(ct.ca[j]), 0.0)));
+        const double ry = std::ceil(kRadiusSigmas * std::sqrt(std::max(double(ct.cc[j]), 0.0)));
+        const int32_t ix = rx < 2147483647.0 ? int32_t(rx) : int32_t(2147483647);
+        const int32_t iy = ry < 2147483647.0 ? int32_t(ry) : int32_t(2147483647);
+        // Off screen (the box mean2d +- radii misses the image) counts as culled, as in gsplat: no
+        // pixel centre there gets alpha >= 1/255 when o <= 1 (3.33 > sqrt(2 ln 255)).
+        const double mx = double(m2x[j]), my = double(m2y[j]);
+        const bool inside = mx + ix > 0.0 && mx - ix < double(a.width) && my + iy > 0.0 && my - iy < double(a.height);
+        const bool keep = ct.valid[j] && inside;
+        radii[idx * 2 + 0] = keep ? ix : 0;
+        radii[idx * 2 + 1] = keep ? iy : 0;
       }
     }
   });

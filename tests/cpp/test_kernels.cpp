@@ -483,7 +483,9 @@ double loss_and_grads(const Scene3D& s, const std::vector<double>& wc, const std
   Scene2D t;
   t.I = s.C; t.N = s.N; t.D = s.D; t.W = s.W; t.H = s.H; t.tile = 8;
   t.means2d.resize(CN * 2); t.conics.resize(CN * 3); t.depths.resize(CN); t.radii.resize(CN);
-  projection_forward(pa, t.means2d.data(), t.conics.data(), t.depths.data(), t.radii.data(), SerialFor{});
+  std::vector<int32_t> radii_xy(CN * 2);  // per axis; the intersection takes the larger
+  projection_forward(pa, t.means2d.data(), t.conics.data(), t.depths.data(), radii_xy.data(), SerialFor{});
+  for (int64_t k = 0; k < CN; ++k) t.radii[k] = std::max(radii_xy[k * 2], radii_xy[k * 2 + 1]);
   t.colors = s.colors; t.opac = s.opac;
   const Binned b = bin(t, SerialFor{});
   auto ra = raster_args(t, b);
@@ -551,7 +553,7 @@ void test_projection_values() {
   s.means[0] = 0.1; s.means[1] = -0.2; s.means[2] = 0.5;  // camera point (0.1, -0.2, 3.0)
   const auto a = proj_args(s);
   std::vector<double> m2(s.N * 2), con(s.N * 3), dep(s.N);
-  std::vector<int32_t> rad(s.N);
+  std::vector<int32_t> rad(s.N * 2);  // [N, 2] per-axis radii
   projection_forward(a, m2.data(), con.data(), dep.data(), rad.data(), SerialFor{});
   EXPECT(std::abs(dep[0] - 3.0) < 1e-12, "depth %g != 3", dep[0]);
   EXPECT(std::abs(m2[0] - (30 * 0.1 / 3.0 + 12)) < 1e-12 && std::abs(m2[1] - (30 * -0.2 / 3.0 + 10)) < 1e-12,
@@ -730,12 +732,12 @@ void test_projection_degenerate_float() {
     a.means = means.data(); a.quats = quats.data(); a.scales = scales.data();
     a.viewmats = view.data(); a.Ks = K.data(); a.width = 24; a.height = 20; a.eps2d = cs.eps2d;
     std::vector<float> m2(N * 2), con(N * 3), dep(N);
-    std::vector<int32_t> rad(N);
+    std::vector<int32_t> rad(N * 2);  // [N, 2] per-axis radii
     projection_forward(a, m2.data(), con.data(), dep.data(), rad.data(), SerialFor{});
     int nonfinite = 0, culled = 0;
     for (float x : m2) nonfinite += !std::isfinite(x);
     for (float x : con) nonfinite += !std::isfinite(x);
-    for (int64_t n = 0; n < N; ++n) culled += rad[n] == 0;
+    for (int64_t n = 0; n < N; ++n) culled += rad[n * 2] == 0;
     EXPECT(nonfinite == 0, "eps2d %g scale %g focal %g: %d non-finite projection outputs", cs.eps2d, cs.scale, cs.focal,
            nonfinite);
     EXPECT(cs.culled ? culled == N : culled == 0, "eps2d %g scale %g focal %g: %d of %lld culled", cs.eps2d, cs.scale,

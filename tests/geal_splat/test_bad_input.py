@@ -161,8 +161,8 @@ def test_all_behind_camera(scene):
     viewmats = scene["viewmats"].clone()
     viewmats[..., :3, :] *= -1  # camera looks the other way: every Gaussian is behind it
     viewmats[..., 3, :] = torch.tensor([0.0, 0.0, 0.0, 1.0])
-    render, alphas, meta = call(geal_splat.rasterization, scene, means=means, viewmats=viewmats)
-    assert (meta["depths"] < 0).all() and (meta["radii"] == 0).all()
+    render, alphas, meta = call(geal_splat.rasterization, scene, means=means, viewmats=viewmats, packed=False)
+    assert meta["depths"].shape == (2, 2, 6) and (meta["depths"] < 0).all() and (meta["radii"] == 0).all()
     _background_only(render, alphas, scene["backgrounds"])
 
 

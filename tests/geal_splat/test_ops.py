@@ -19,7 +19,7 @@ def _projected(s):
     means2d, conics, depths, radii = ops.project(s["means"], s["quats"], s["scales"], None, s["viewmats"], s["Ks"],
                                                  s["width"], s["height"])
     I, N = means2d.shape[0] * means2d.shape[1], means2d.shape[2]
-    return means2d.reshape(I, N, 2), conics.reshape(I, N, 3), depths.reshape(I, N), radii.reshape(I, N)
+    return means2d.reshape(I, N, 2), conics.reshape(I, N, 3), depths.reshape(I, N), radii.amax(-1).reshape(I, N)
 
 
 def test_opcheck_projection_quats():

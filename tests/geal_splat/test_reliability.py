@@ -128,7 +128,7 @@ def test_degenerate_float32_footprints_give_finite_gradients(case, render_mode):
         Ks[..., 1, 1] *= c["focal"]
         s["Ks"] = Ks
     render, alphas, meta, grads = _render_with_grads(geal_splat.rasterization, s, eps2d=c["eps2d"],
-                                                     render_mode=render_mode)
+                                                     render_mode=render_mode, packed=False)
     assert torch.isfinite(render).all() and torch.isfinite(alphas).all()
     for k, g in grads.items():
         assert torch.isfinite(g).all(), f"{case}: gradient of {k} is not finite"

@@ -73,9 +73,10 @@ def loop_reference(s, near=0.01, far=1e10, eps2d=0.3, topk=3):
             t = view[:3, :3] @ means[i] + view[:3, 3]
             if t[2] < near or t[2] > far:
                 continue
-            limx, limy = 1.3 * W / (2 * fx), 1.3 * H / (2 * fy)
-            ux = min(max(t[0] / t[2], -limx), limx)
-            uy = min(max(t[1] / t[2], -limy), limy)
+            # gsplat's clamp: [-(cx/fx + 0.3 tan), (W - cx)/fx + 0.3 tan], tan = W / (2 fx).
+            tanx, tany = W / (2 * fx), H / (2 * fy)
+            ux = min(max(t[0] / t[2], -(cx / fx + 0.3 * tanx)), (W - cx) / fx + 0.3 * tanx)
+            uy = min(max(t[1] / t[2], -(cy / fy + 0.3 * tany)), (H - cy) / fy + 0.3 * tany)
             J = np.array([[fx / t[2], 0, -fx * ux / t[2]], [0, fy / t[2], -fy * uy / t[2]]])
             cov2 = J @ view[:3, :3] @ cov3 @ view[:3, :3].T @ J.T + eps2d * np.eye(2)
             if np.linalg.det(cov2) <= 0:
@@ -159,8 +160,10 @@ def test_culling_and_fov_clamp():
     out, alphas, meta = ref.rasterization(**s, far_plane=20.0, topk=2)
     expect, _ = loop_reference(s, far=20.0, topk=2)
     np.testing.assert_allclose(out[0].numpy(), expect[0][0][..., :3], rtol=1e-10, atol=1e-12)
-    assert meta["radii"][0].tolist()[:2] == [0, 0] and (meta["radii"][0, 2:] > 0).all()
-    assert not meta["valid"][0, 0] and not meta["valid"][0, 1]
+    assert meta["radii"].shape == (1, 4, 2) and meta["radii"].dtype == torch.int32
+    # 2 is off screen: gsplat's rule culls it (its 3.33σ box misses the image), radii 0 as well.
+    assert (meta["radii"][0, :3] == 0).all() and (meta["radii"][0, 3] > 0).all()
+    assert not meta["valid"][0, :3].any() and meta["valid"][0, 3]
     assert set(meta["topk_ids"].unique().tolist()) <= {-1, 3}
 
 

@@ -82,7 +82,8 @@ def run_both(scene, grad_inputs=GRAD_INPUTS, seed=1, oracle_dtype=torch.float64,
         if impl is oracle.rasterization:
             torch.set_num_threads(1)
         try:
-            render, alphas, meta = impl(**inputs, **kwargs)
+            extra = dict(packed=False) if impl is geal_splat.rasterization else {}  # meta as [..., C, N, ...]
+            render, alphas, meta = impl(**inputs, **kwargs, **extra)
             if cot is None:  # the same cotangents for both implementations
                 g = torch.Generator().manual_seed(seed)
                 cot = (torch.randn(render.shape, generator=g, dtype=torch.float64),
@@ -121,7 +122,7 @@ def check_projection_meta(kernel, ref, rtol=1e-9, atol=1e-9):
     """means2d, depths, conics agree wherever the oracle keeps the Gaussian; the kernel culls no more."""
     km, rm = kernel["meta"], ref["meta"]
     valid = rm["valid"]
-    kvalid = km["radii"] > 0
+    kvalid = (km["radii"] > 0).all(-1)
     assert not (kvalid & ~valid).any(), "kernel keeps a Gaussian the oracle culls"
     torch.testing.assert_close(km["depths"].detach().to(rm["depths"].dtype), rm["depths"].detach(), rtol=rtol, atol=atol)
     both = kvalid & valid
@@ -245,8 +246,8 @@ def test_behind_camera_and_off_screen_under_fov_clamp():
     check(kernel, ref)
     check_projection_meta(kernel, ref)
     assert not ref["meta"]["valid"][0, :2].any() and ref["meta"]["valid"][0, 2:6].all()
-    # The off-screen ones are clamped in J and still reach the image.
-    assert (ref["meta"]["radii"][0, 2:6] > 0).all()
+    # The off-screen ones are clamped in J and still reach the image (their 3.33σ boxes overlap it).
+    assert (ref["meta"]["radii"][0, 2:6] > 0).all() and (kernel["meta"]["radii"][0, 2:6] > 0).all()
 
 
 # ---------------------------------------------------------------------------------- float32
