@@ -10,8 +10,9 @@ The pieces are callable on their own so tests can compare op by op:
 - :func:`quat_scale_to_covariance`: unit quaternion (w, x, y, z) and scales -> Σ3D = R S Sᵀ Rᵀ.
 - :func:`project_gaussians`: EWA projection -> means2d, depths, conics, radii, validity.
 - :func:`composite_dense`: front-to-back alpha compositing of arbitrary channels (+ top-K).
-- :func:`rasterization`: the gsplat-compatible entry point, same signature and outputs as
-  ``geal_splat.rasterization``.
+- :func:`spherical_harmonics`, :func:`sh_colors`: gsplat's SH colours (degrees 0..3).
+- :func:`rasterization`: the gsplat-compatible entry point, ``geal_splat.rasterization``'s supported
+  arguments in gsplat's order (meta always [..., C, N, ...], as with packed=False).
 
 Memory stays bounded: compositing runs over chunks of pixels, and when gradients are needed each
 chunk is wrapped in ``torch.utils.checkpoint`` so that autograd keeps only the chunk's inputs and
