@@ -60,10 +60,11 @@ def main() -> None:
     r = fit_3dgs(cfg, log_every=max(1, args.steps // 5))
     for h in r["history"]:
         print("  step {step:4d}  held-out PSNR {psnr_test:6.2f} dB  rot err {rot_err:.3f} deg  "
-              "centre err {trans_err:.4f}  gaussians {n}".format(**h))
+              "centre err {trans_err:.4f}  reprojection err {reproj_err:.3f} px  gaussians {n}".format(**h))
     print(f"held-out PSNR {r['psnr_test_init']:.2f} -> {r['psnr_test']:.2f} dB, train PSNR {r['psnr_train']:.2f} dB")
     print(f"pose error (4 refined cameras, mean): rotation {r['rot_err_init']:.3f} -> {r['rot_err']:.3f} deg, "
-          f"centre {r['trans_err_init']:.4f} -> {r['trans_err']:.4f}")
+          f"centre {r['trans_err_init']:.4f} -> {r['trans_err']:.4f}, reprojection {r['reproj_err_init']:.3f} -> "
+          f"{r['reproj_err']:.3f} px")
     print(f"gaussians {r['n_gaussians']} (cloned {r['cloned']}, split {r['split']}, pruned {r['pruned']}); "
           f"{r['time_per_step_s'] * 1e3:.1f} ms per step (6 views of {args.size}x{args.size}, forward + backward "
           f"+ Adam + densification), {torch.get_num_threads()} thread(s)")
@@ -73,7 +74,7 @@ def main() -> None:
     print(f"wrote {png} (held-out target | render)")
     if args.json:
         keys = ("psnr_test_init", "psnr_test", "psnr_train", "rot_err_init", "rot_err", "trans_err_init", "trans_err",
-                "n_gaussians", "cloned", "split", "pruned", "time_per_step_s")
+                "reproj_err_init", "reproj_err", "n_gaussians", "cloned", "split", "pruned", "time_per_step_s")
         with open(os.path.join(args.out, "fit_3dgs.json"), "w") as f:
             json.dump(dict({k: r[k] for k in keys}, steps=args.steps, size=args.size,
                            threads=torch.get_num_threads()), f, indent=1)

@@ -112,6 +112,28 @@ def pose_error(viewmats: Tensor, reference: Tensor):
     return rot, (centre(viewmats) - centre(reference)).norm(dim=-1)
 
 
+def reprojection_error(viewmats: Tensor, reference: Tensor, Ks: Tensor, points: Tensor) -> Tensor:
+    """Per camera: mean distance in pixels between the projections of ``points`` through the two poses.
+
+    The pose error the images see: a sideways shift of a camera and a small turn of it move the
+    picture almost alike (they differ only by the object's parallax), so the camera centre alone is
+    weakly determined by a few small views, while this error is what the render depends on.
+
+    Args:
+        viewmats, reference: Tensor  # [C, 4, 4] world-to-camera
+        Ks: Tensor  # [C, 3, 3]
+        points: Tensor  # [P, 3] world points in front of every camera
+
+    Returns:
+        Tensor  # [C]
+    """
+    def project(vm):
+        cam = torch.einsum("cij,pj->cpi", vm[:, :3, :3].double(), points.double()) + vm[:, None, :3, 3].double()
+        uv = torch.einsum("cij,cpj->cpi", Ks.double(), cam)
+        return uv[..., :2] / uv[..., 2:]
+    return (project(viewmats) - project(reference)).norm(dim=-1).mean(-1)
+
+
 def psnr(a: Tensor, b: Tensor) -> float:
     """Peak signal-to-noise ratio (dB) of images in [0, 1]."""
     mse = torch.mean((a.clamp(0, 1) - b.clamp(0, 1)) ** 2).item()
@@ -151,7 +173,8 @@ def fit_3dgs(cfg: FitConfig = FitConfig(), log_every: int = 0) -> dict:
 
     Returns:
         dict with psnr_test_init / psnr_test, psnr_train, rot_err_init / rot_err (degrees, mean over the
-        refined cameras), trans_err_init / trans_err, n_gaussians, cloned / split / pruned (totals),
+        refined cameras), trans_err_init / trans_err (camera centres), reproj_err_init / reproj_err
+        (pixels, :func:`reprojection_error`), n_gaussians, cloned / split / pruned (totals),
         time_per_step_s, history (list of dicts), test_target / test_render [H, W, 3],
         viewmats_true / viewmats_fit.
     """
@@ -204,14 +227,18 @@ def fit_3dgs(cfg: FitConfig = FitConfig(), log_every: int = 0) -> dict:
                              torch.sigmoid(params["opacities"]), colors, vm, K, W, H, sh_degree=cfg.sh_degree,
                              packed=False)
 
+    surface = truth["means"][:: max(1, cfg.n_truth // 2000)]
+
     def evaluate():
         with torch.no_grad():
             test_img, _, _ = render(vm_test, K_test)
-            rot, trans = pose_error(current_viewmats()[refined], vm_train[refined])
-        return test_img, psnr(test_img, test_targets), rot.mean().item(), trans.mean().item()
+            vm = current_viewmats()[refined]
+            rot, trans = pose_error(vm, vm_train[refined])
+            reproj = reprojection_error(vm, vm_train[refined], K_train[refined], surface)
+        return test_img, psnr(test_img, test_targets), rot.mean().item(), trans.mean().item(), reproj.mean().item()
 
-    _, psnr0, rot0, trans0 = evaluate()
-    history = [dict(step=0, psnr_test=psnr0, rot_err=rot0, trans_err=trans0, n=cfg.n_init)]
+    _, psnr0, rot0, trans0, reproj0 = evaluate()
+    history = [dict(step=0, psnr_test=psnr0, rot_err=rot0, trans_err=trans0, reproj_err=reproj0, n=cfg.n_init)]
     strategy = cfg.strategy
     strategy.grad2d = strategy.count = None
     refined_counts = dict(cloned=0, split=0, pruned=0)
@@ -231,14 +258,15 @@ def fit_3dgs(cfg: FitConfig = FitConfig(), log_every: int = 0) -> dict:
             opt.zero_grad(set_to_none=True)
         pose_opt.zero_grad(set_to_none=True)
         if log_every and step % log_every == 0:
-            _, p, r, t = evaluate()
-            history.append(dict(step=step, loss=loss.item(), psnr_test=p, rot_err=r, trans_err=t,
+            _, p, r, t, rp = evaluate()
+            history.append(dict(step=step, loss=loss.item(), psnr_test=p, rot_err=r, trans_err=t, reproj_err=rp,
                                 n=params["means"].shape[0]))
     elapsed = time.perf_counter() - t0
-    test_img, psnr_test, rot, trans = evaluate()
+    test_img, psnr_test, rot, trans, reproj = evaluate()
     with torch.no_grad():
         train_img, _, _ = render(current_viewmats(), K_train)
     return dict(psnr_test_init=psnr0, psnr_test=psnr_test, psnr_train=psnr(train_img, targets), rot_err_init=rot0,
-                rot_err=rot, trans_err_init=trans0, trans_err=trans, n_gaussians=params["means"].shape[0],
+                rot_err=rot, trans_err_init=trans0, trans_err=trans, reproj_err_init=reproj0, reproj_err=reproj,
+                n_gaussians=params["means"].shape[0],
                 time_per_step_s=elapsed / cfg.steps, history=history, **refined_counts, test_target=test_targets[0],
                 test_render=test_img[0], viewmats_true=vm_train, viewmats_fit=current_viewmats().detach())
