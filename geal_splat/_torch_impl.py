@@ -212,11 +212,13 @@ def project_gaussians(
         "valid": valid,
     }
     if calc_compensations:
-        # Mip-Splatting's factor for the eps2d dilation: the 2D Gaussian's integral before / after.
-        det_orig = (a - eps2d) * (c - eps2d) - b * b
-        det_pos = torch.where(valid, det, torch.ones_like(det))
-        comp = torch.sqrt(torch.clamp(det_orig / det_pos, min=0.0))
-        out["compensations"] = torch.where(valid, comp, torch.zeros_like(comp))
+        # Mip-Splatting's factor for the eps2d dilation: the 2D Gaussian's integral before / after,
+        # from Σ2D before the dilation (not a − eps2d: that loses the digits of small footprints).
+        det_orig = cov2d[..., 0, 0] * cov2d[..., 1, 1] - b * b
+        ratio = det_orig / torch.where(valid, det, torch.ones_like(det))
+        ok = valid & (ratio > 0)  # ratio <= 0: 0, with a zero gradient (sqrt's slope at 0 is infinite)
+        comp = torch.sqrt(torch.where(ok, ratio, torch.ones_like(ratio)))
+        out["compensations"] = torch.where(ok, comp, torch.zeros_like(comp))
     return out
 
 

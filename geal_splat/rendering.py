@@ -73,7 +73,10 @@ def _project_camera_space(means, quats, scales, covars, viewmats, Ks, width, hei
 def antialias_compensation(conics: Tensor, eps2d: float) -> Tensor:
     """sqrt(max(0, det(Σ2D − eps2d·I) / det(Σ2D))) from the conics (a, b, c) of Σ2D⁻¹, differentiably.
 
-    With Q = Σ2D⁻¹: det(Σ2D − εI) / det(Σ2D) = det(I − εQ) = 1 − ε(a + c) + ε²(ac − b²).
+    With Q = Σ2D⁻¹: det(Σ2D − εI) / det(Σ2D) = det(I − εQ) = (1 − εa)(1 − εc) − (εb)². In this
+    factored form nothing overflows (εQ ≤ I) and small footprints (Σ2D ≈ εI, ratio ≪ 1) keep their
+    digits, where the expanded 1 − ε(a + c) + ε²(ac − b²) cancels terms of size 1 down to the ratio.
+    A ratio ≤ 0 (a point Gaussian) gives 0 and a zero gradient, not sqrt's infinite slope at 0.
 
     Args:
         conics: Tensor  # [..., 3]
@@ -81,9 +84,11 @@ def antialias_compensation(conics: Tensor, eps2d: float) -> Tensor:
     Returns:
         Tensor  # [...]
     """
-    a, b, c = conics.unbind(-1)
-    ratio = 1.0 - eps2d * (a + c) + eps2d * eps2d * (a * c - b * b)
-    return torch.sqrt(torch.clamp(ratio, min=0.0))
+    a, b, c = (eps2d * x for x in conics.unbind(-1))
+    ratio = (1.0 - a) * (1.0 - c) - b * b
+    positive = ratio > 0
+    return torch.where(positive, torch.sqrt(torch.where(positive, ratio, torch.ones_like(ratio))),
+                       torch.zeros_like(ratio))
 
 
 _LAZY_KEYS = ("isect_ids", "flatten_ids", "tiles_per_gauss", "isect_offsets")

@@ -284,8 +284,22 @@ def make_case(seed: int) -> dict:
         elif what == "none":
             args["covars"] = None
             args[rng.choice(["quats", "scales"])] = None
+    # gsplat features (issue 12), from a stream of their own so that the cases above stay as they were:
+    # a gradient to viewmats (pose optimisation), antialiasing, radius_clip, the packed layout.
+    extra = random.Random(seed + 7_919_000)
+    view_grad = extra.random() < 0.3
+    if extra.random() < 0.2:
+        args["rasterize_mode"] = "antialiased"
+        notes.append("antialiased")
+    if extra.random() < 0.15:
+        args["radius_clip"] = extra.choice([0.5, 2.0, 4.0])
+        notes.append(f"radius_clip={args['radius_clip']}")
+    if extra.random() < 0.5:
+        args["packed"] = extra.random() < 0.5
+    if view_grad:
+        notes.append("viewmats_grad")
     return dict(seed=seed, kind=kind, dtype=str(dtype).replace("torch.", ""), notes=notes, args=args,
-                expect_error=expect_error, grad_subset=grad_subset)
+                expect_error=expect_error, grad_subset=grad_subset, view_grad=view_grad)
 
 
 # ------------------------------------------------------------------------------ running a case
@@ -365,6 +379,9 @@ def run_case(seed: int, threads: int | None = None) -> dict:
                 if isinstance(args.get(k), torch.Tensor) and args[k].is_floating_point()
                 and args[k].dtype in (torch.float32, torch.float64)
                 and (case["grad_subset"] is None or k in case["grad_subset"])]
+    if case["view_grad"] and isinstance(args.get("viewmats"), torch.Tensor) and args["viewmats"].dtype in (
+            torch.float32, torch.float64):
+        grads_on.append("viewmats")
     out["grads"] = grads_on
     t0 = time.perf_counter()
     try:
@@ -392,9 +409,12 @@ def run_case(seed: int, threads: int | None = None) -> dict:
         out["status"] = "fail_nonfinite"
         out["problems"] = problems
         return out
-    # Deterministic: the same forward again, bit for bit.
-    with torch.no_grad():
+    # Deterministic: the same forward again, bit for bit (by the same route: a viewmats gradient
+    # projects through camera space, which rounds differently).
+    with torch.set_grad_enabled("viewmats" in grads_on):
         a = {k: v for k, v in args.items()}
+        if "viewmats" in grads_on:
+            a["viewmats"] = a["viewmats"].detach().clone().requires_grad_(True)
         r2, al2, m2 = geal_splat.rasterization(a.pop("means"), a.pop("quats"), a.pop("scales"), a.pop("opacities"),
                                                a.pop("colors"), a.pop("viewmats"), a.pop("Ks"), a.pop("width"),
                                                a.pop("height"), **a)

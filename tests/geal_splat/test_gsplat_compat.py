@@ -398,3 +398,25 @@ def test_off_centre_principal_point_uses_gsplats_clamp():
     kernel, ref = run_both(scene, grad_inputs=WITH_VIEW[:5] + ("viewmats",))
     check(kernel, ref)
     check_projection_meta(kernel, ref)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_antialiased_point_gaussians_and_small_footprints_stay_finite(dtype):
+    # Found by the fuzz harness: zero scales make det(Σ2D − eps2d·I) = 0 (sqrt's slope is infinite
+    # there; rounding can even make it negative), and the expanded 1 − ε(a + c) + ε²(ac − b²) lost the
+    # digits of small footprints in float32 (2e-4 relative in alpha).
+    scene = make_scene(n=24, n_cams=2, seed=91, dtype=dtype)
+    scene["scales"] = scene["scales"].clone()
+    scene["scales"][:8] = 0.0  # points
+    scene["scales"][8:16] *= 0.02  # footprints well below a pixel: compensation ≪ 1
+    kernel, ref = run_both(scene, grad_inputs=WITH_VIEW, rasterize_mode="antialiased")
+    for k, g in kernel["grads"].items():
+        assert torch.isfinite(g).all(), k
+    comp = kernel["meta"]["opacities"] / scene["opacities"]
+    small = comp[:, 8:16][kernel["meta"]["valid"][:, 8:16]]
+    assert small.numel() > 0 and (small < 0.5).all()
+    assert (comp[:, :8][kernel["meta"]["valid"][:, :8]] == 0).all()
+    if dtype == torch.float64:
+        check(kernel, ref)
+    else:
+        torch.testing.assert_close(kernel["alphas"].double(), ref["alphas"], rtol=1e-5, atol=2e-6)
