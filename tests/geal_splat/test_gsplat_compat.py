@@ -420,3 +420,27 @@ def test_antialiased_point_gaussians_and_small_footprints_stay_finite(dtype):
         check(kernel, ref)
     else:
         torch.testing.assert_close(kernel["alphas"].double(), ref["alphas"], rtol=1e-5, atol=2e-6)
+
+
+def test_compile_fullgraph_with_gsplat_features():
+    # viewmats gradient, SH colours, antialiasing and the packed layout (a data-dependent nnz) trace
+    # with torch.compile(fullgraph=True) and match eager, gradients included.
+    torch._dynamo.reset()
+    scene = make_scene(n=20, n_cams=2, width=24, height=20, seed=95, dtype=torch.float32)
+    sh = torch.randn(20, 4, 3, generator=torch.Generator().manual_seed(1)) * 0.3
+
+    def f(means, colors, viewmats):
+        render, _, meta = geal_splat.rasterization(means, scene["quats"], scene["scales"], scene["opacities"], colors,
+                                                   viewmats, scene["Ks"], 24, 20, sh_degree=1,
+                                                   rasterize_mode="antialiased", packed=True)
+        return render, meta["means2d"]
+
+    leaves = [[x.clone().requires_grad_() for x in (scene["means"], sh, scene["viewmats"])] for _ in range(2)]
+    outs = [torch.compile(f, fullgraph=True, backend="aot_eager")(*leaves[0]), f(*leaves[1])]
+    torch.testing.assert_close(outs[0][0], outs[1][0])
+    assert outs[0][1].shape == outs[1][1].shape and outs[1][0].abs().max() > 0
+    g = torch.randn_like(outs[1][0])
+    for (render, _), xs in zip(outs, leaves):
+        (render * g).sum().backward()
+    for xc, xe in zip(*leaves):
+        torch.testing.assert_close(xc.grad, xe.grad, rtol=1e-4, atol=1e-5)
