@@ -444,3 +444,21 @@ def test_compile_fullgraph_with_gsplat_features():
         (render * g).sum().backward()
     for xc, xe in zip(*leaves):
         torch.testing.assert_close(xc.grad, xe.grad, rtol=1e-4, atol=1e-5)
+
+
+def test_gradcheck_float64_sh_and_antialiased():
+    scene = make_scene(n=16, n_cams=2, width=10, height=8, seed=3)
+    pos, kw = _args(scene)
+    sh = (torch.randn(16, 4, 3, generator=torch.Generator().manual_seed(2), dtype=torch.float64) * 0.3)
+    xs = [x.clone().requires_grad_() for x in (pos[0], pos[1], pos[2], pos[3], sh, pos[5])]
+
+    def fn(means, quats, scales, opacities, colors, viewmats):
+        p = list(pos)
+        p[:6] = means, quats, scales, opacities, colors, viewmats
+        render, alphas, _ = geal_splat.rasterization(*p, sh_degree=1, rasterize_mode="antialiased", tile_size=8,
+                                                     render_mode="RGB+D")
+        return render, alphas
+
+    _, alphas = fn(*xs)
+    assert (alphas > 0.05).float().mean() > 0.3, "test scene renders (almost) nothing"
+    assert torch.autograd.gradcheck(fn, xs, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True)
