@@ -106,12 +106,12 @@ def worker(args) -> dict:
             "distinct_clouds": clouds}
 
 
-def run_side(side: str, args, pythonpath: str) -> dict:
+def run_side(side: str, args, pythonpath: str, config: str) -> dict:
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as handle:
         out = handle.name
     env = dict(os.environ, PYTHONPATH=pythonpath, OMP_NUM_THREADS=str(args.threads))
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--json-out", out, "--threads", str(args.threads),
-           "--steps", str(args.steps), "--batch-size", str(args.batch_size), "--config", args.config,
+           "--steps", str(args.steps), "--batch-size", str(args.batch_size), "--config", config,
            "--batches", args.batches]
     try:
         subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -138,7 +138,11 @@ def baseline_tree(revision: str, folder: str) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--baseline", default="0e342ea", help="git revision of the old code path")
-    parser.add_argument("--config", default="quickstart")
+    parser.add_argument("--config", default="quickstart",
+                        help="run configuration (shipped name or YAML file) whose model and stage 2 are timed")
+    parser.add_argument("--baseline-config", default=None,
+                        help="the old side's configuration, if not --config (e.g. the old shipped quickstart: "
+                             "compares the quickstart as shipped then and now, a model change included)")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--steps", type=int, default=4, help="timed steps per worker (after one warm-up)")
     parser.add_argument("--repeats", type=int, default=3, help="workers per side, alternating")
@@ -165,9 +169,10 @@ def main() -> int:
         try:
             sides = {"new": [], "old": []}
             for repeat in range(args.repeats):
-                for side, path in (("new", REPO), ("old", old_root)):
+                for side, path, config in (("new", REPO, args.config),
+                                           ("old", old_root, args.baseline_config or args.config)):
                     print(f"repeat {repeat + 1}/{args.repeats}: {side} ...", flush=True)
-                    sides[side].append(run_side(side, args, path))
+                    sides[side].append(run_side(side, args, path, config))
         finally:
             subprocess.run(["git", "-C", REPO, "worktree", "remove", "--force", old_root], check=False,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -184,11 +189,14 @@ def main() -> int:
             cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    result = {"baseline": args.baseline, "config": args.config, "batch_size": args.batch_size,
+    result = {"baseline": args.baseline, "config": args.config,
+              "baseline_config": args.baseline_config or args.config, "batch_size": args.batch_size,
               "batches": args.batches, "threads": args.threads, "cpu": cpu, "load_before": load,
               "load_after": os.getloadavg(), "sides": summary, "speedup": speedup}
+    models = (f"model `{args.config}`" if not args.baseline_config else
+              f"new side's model `{args.config}`, old side's `{args.baseline_config}`")
     lines = [f"# Stage-2 step, this checkout vs {args.baseline}", "",
-             f"{args.config} model, batch {args.batch_size} ({args.batches} batches: distinct clouds per batch "
+             f"{models}, batch {args.batch_size} ({args.batches} batches: distinct clouds per batch "
              f"{summary['new']['distinct_clouds']}), {args.threads} threads, {cpu}, load "
              f"{load[0]:.2f} before / {result['load_after'][0]:.2f} after; {args.repeats} alternating workers per "
              f"side x {args.steps} timed steps; 2D backbone features precomputed (the feature cache).", "",
@@ -199,7 +207,10 @@ def main() -> int:
                      f"{', '.join(f'{v:.5f}' for v in s['first_losses'])} |")
     lines += ["", f"**Speed-up: {speedup:.2f}x** (old median / new median)."]
     os.makedirs(args.out, exist_ok=True)
-    stem = os.path.join(args.out, f"train_step_{args.config}_{args.batches}")
+    label = os.path.splitext(os.path.basename(args.config))[0]
+    if args.baseline_config:
+        label += "_vs_" + os.path.splitext(os.path.basename(args.baseline_config))[0]
+    stem = os.path.join(args.out, f"train_step_{label}_{args.batches}")
     with atomic_write(stem + ".json", "w", encoding="utf-8") as f:
         json.dump(result, f, indent=2)
     with atomic_write(stem + ".md", "w", encoding="utf-8") as f:
