@@ -26,18 +26,12 @@ def openmp_flags():
     return [], []
 
 
-def simd_flags():
-    """Target the build machine's vector unit unless GEAL_SPLAT_PORTABLE=1 asks for a generic build."""
-    if os.environ.get("GEAL_SPLAT_PORTABLE", "0") == "1":
-        return []
-    if platform.machine() in ("x86_64", "AMD64", "aarch64", "arm64"):
-        return ["-march=native", "-DGEAL_SPLAT_MARCH_NATIVE=1"]
-    return []
-
-
 omp_compile, omp_link = openmp_flags()
 sources = sorted(glob.glob(os.path.join("csrc", "**", "*.cpp"), recursive=True))
 # The ctest-only sources live under csrc/tests and are built by CMake, not by setup.py.
+# No -march: the build runs on any CPU of its architecture. The compositing kernels are compiled
+# once per x86-64 level by their own torch-free units (csrc/cpu/raster_kernels_*.cpp, each under a
+# target pragma) and chosen at import from the CPU's features (csrc/isa_dispatch.cpp).
 sources = [s for s in sources if os.sep + "tests" + os.sep not in s]
 
 extension = CppExtension(
@@ -46,7 +40,7 @@ extension = CppExtension(
     include_dirs=[os.path.join(HERE, "csrc")],
     # -fno-wrapv undoes the -fwrapv that Python's own CFLAGS put first: defined signed overflow blocks
     # loop optimisations, and made the blend forward about 30% slower. Nothing here relies on it.
-    extra_compile_args={"cxx": ["-O3", "-std=c++20", "-fvisibility=hidden", "-fno-wrapv"] + omp_compile + simd_flags()},
+    extra_compile_args={"cxx": ["-O3", "-std=c++20", "-fvisibility=hidden", "-fno-wrapv"] + omp_compile},
     extra_link_args=omp_link,
 )
 

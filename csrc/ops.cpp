@@ -7,6 +7,7 @@
 #include <string>
 
 #include "checks.h"
+#include "isa_dispatch.h"
 
 TORCH_LIBRARY(geal_splat, m) {
   // EWA projection (SPEC §2). Shapes: see csrc/projection.h.
@@ -40,16 +41,13 @@ TORCH_LIBRARY(geal_splat, m) {
 
 namespace geal_splat {
 
-// The widest vector unit this binary was compiled for.
+// The vector unit of the kernel path in use (isa_dispatch.h).
 std::string simd_level() {
-#if defined(__AVX512F__)
-  return "AVX512";
-#elif defined(__AVX2__)
-  return "AVX2";
-#elif defined(__AVX__)
-  return "AVX";
-#elif defined(__SSE4_2__)
-  return "SSE4.2";
+  const std::string isa = current_isa();
+  if (isa == "avx512") return "AVX512";
+  if (isa == "avx2") return "AVX2";
+#if defined(__x86_64__) || defined(_M_X64)
+  return "SSE2";
 #elif defined(__ARM_NEON)
   return "NEON";
 #else
@@ -76,9 +74,6 @@ pybind11::dict build_info() {
 #if defined(__OPTIMIZE__)
   flags += "-O3";
 #endif
-#if defined(GEAL_SPLAT_MARCH_NATIVE)
-  flags += " -march=native";
-#endif
 #if defined(_OPENMP)
   flags += " -fopenmp";
 #endif
@@ -91,6 +86,9 @@ pybind11::dict build_info() {
 #endif
   info["flags"] = flags;
   info["simd"] = simd_level();
+  info["isa"] = current_isa();
+  info["isa_available"] = available_isas();
+  info["isa_compiled"] = compiled_isas();
   info["num_threads"] = at::get_num_threads();
   info["parallel_backend"] = at::get_parallel_info();
   return info;
@@ -99,7 +97,10 @@ pybind11::dict build_info() {
 }  // namespace geal_splat
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("build_info", &geal_splat::build_info, "Compiler, flags, OpenMP, SIMD level and thread count of this build.");
+  m.def("build_info", &geal_splat::build_info,
+        "Compiler, flags, OpenMP, the kernel path in use and those available, and the thread count.");
+  m.def("set_isa", &geal_splat::set_isa, "Use the compositing kernels of one ISA path (baseline, avx2, avx512).");
+  m.def("current_isa", &geal_splat::current_isa, "The ISA path in use.");
   // Eager-mode input validation (not an op: rasterization() skips it under torch.compile).
   m.def("all_finite", &geal_splat::all_finite, "Whether a float32/float64 CPU tensor has no NaN or Inf.");
   m.def("first_bad_covariance", static_cast<int64_t (*)(const at::Tensor&)>(&geal_splat::first_bad_covariance),

@@ -1,5 +1,6 @@
 // Rasterize-to-pixels op driver: checks (including the consistency of tile_offsets / flat_ids, so
-// a direct call with hand-made ranges cannot read out of bounds), allocation, dtype dispatch.
+// a direct call with hand-made ranges cannot read out of bounds), allocation, dtype dispatch; the
+// kernels are the ISA path's in use (isa_dispatch.h).
 #include "rasterize.h"
 
 #include <ATen/Dispatch.h>
@@ -7,7 +8,8 @@
 #include <torch/library.h>
 
 #include "checks.h"
-#include "cpu/rasterize_cpu.h"
+#include "cpu/raster_kernels.h"
+#include "isa_dispatch.h"
 #include "large_alloc.h"
 
 #include <memory>
@@ -159,9 +161,10 @@ RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor
     using Builder = cpu::HitLogBuilder<scalar_t>;
     std::unique_ptr<Builder> log;
     if (logging) log = std::make_unique<Builder>(a, hit_starts.data_ptr<int64_t>(), max_hits);
-    cpu::rasterize_forward(a, topk, out_colors.data_ptr<scalar_t>(), out_alphas.data_ptr<scalar_t>(),
-                           topk > 0 ? topk_ids.data_ptr<int32_t>() : nullptr,
-                           topk > 0 ? topk_weights.data_ptr<scalar_t>() : nullptr, AtParallelFor{}, log.get());
+    raster_kernels().of<scalar_t>().forward(a, topk, out_colors.data_ptr<scalar_t>(), out_alphas.data_ptr<scalar_t>(),
+                                            topk > 0 ? topk_ids.data_ptr<int32_t>() : nullptr,
+                                            topk > 0 ? topk_weights.data_ptr<scalar_t>() : nullptr, at_parallel_for(),
+                                            log.get());
     if (log && !log->overflowed()) {
       hit_pixels = at::empty({log->total()}, opts.dtype(at::kShort));
       hit_values = at::empty({2, log->total()}, opts);
@@ -231,8 +234,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
              log_values.data_ptr<scalar_t>() + H};
       TORCH_CHECK(cpu::hit_log_starts_are_valid(a, log, log_starts.numel(), H), kForeignLog);
     }
-    const bool log_fits = cpu::rasterize_backward(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(), g,
-                                                  at::get_num_threads(), AtParallelFor{}, has_log ? &log : nullptr);
+    const bool log_fits = raster_kernels().of<scalar_t>().backward(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(),
+                                                                   g, at::get_num_threads(), at_parallel_for(),
+                                                                   has_log ? &log : nullptr);
     TORCH_CHECK(log_fits, kForeignLog);
   });
   return {v_means2d, v_conics, v_colors, v_opac, v_depths, v_bg};

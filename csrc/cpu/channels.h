@@ -1,6 +1,6 @@
 // The per-hit channel loops of the compositing kernels, specialised by channel count class: D = 1
 // .. 4 are compile-time (RGB, RGBA and depth renders are unrolled scalar code), any other D runs in
-// blocks of one 64-byte vector with a scalar tail. The channel count stays a run-time argument of
+// blocks of vectors with a scalar tail. The channel count stays a run-time argument of
 // the ops; only the loop shape is chosen here.
 #pragma once
 
@@ -10,8 +10,10 @@
 
 namespace geal_splat {
 namespace cpu {
+inline namespace GEAL_SPLAT_ISA_NS {
 
-// Elements of T in one 64-byte block (an AVX-512 register, two AVX2 registers).
+// Elements of T in one 64-byte block (a cache line: the rows of the forward's tile accumulator are
+// padded to it; one AVX-512 register, two AVX2 registers, four SSE2 registers).
 template <typename T>
 constexpr int kBlock = int(64 / sizeof(T));
 
@@ -44,7 +46,8 @@ inline T channels_dot_axpy(const T* __restrict g, const T* __restrict c, T* __re
   } else {
     // Lane-wise partial sums in a vector, reduced once at the end (GCC's own `omp simd reduction`
     // ends in a serial chain of scalar adds, which dominated the backward for wide features).
-    constexpr int V = kBlock<T>;
+    // One register of lanes: a wider vector-extension type is lowered through the stack.
+    constexpr int V = int(kSimdBytes / sizeof(T));
     using L = Lanes<T, V>;
     typename L::V part = L::broadcast(T(0));
     int64_t d = 0;
@@ -74,5 +77,6 @@ inline void dispatch_channels(int64_t D, F&& f) {
   }
 }
 
+}  // namespace GEAL_SPLAT_ISA_NS
 }  // namespace cpu
 }  // namespace geal_splat

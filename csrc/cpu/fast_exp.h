@@ -19,6 +19,7 @@
 
 namespace geal_splat {
 namespace cpu {
+inline namespace GEAL_SPLAT_ISA_NS {
 
 template <typename T>
 struct FastExpTraits;
@@ -70,14 +71,20 @@ inline typename Lanes<T, W>::V fast_exp(typename Lanes<T, W>::V x) {
   x = x < T(Tr::kMax) ? x : L::broadcast(T(Tr::kMax));
   // n = round(x / ln2) by the shifter trick: adding 1.5 * 2^mantissa drops the fraction bits in the
   // default round-to-nearest mode. |x / ln2| < 1100 is far inside the trick's range.
+  // The integer n is the difference of the shifted sum's bits and the shifter's (both share one
+  // exponent): integer lanes, where a float-to-int conversion of doubles has no instruction before
+  // AVX-512DQ.
   const T shifter = T(1.5) * T(typename L::I(1) << Tr::kMantissaBits);
-  const V n = (x * T(1.4426950408889634) + shifter) - shifter;
+  const V shifted = x * T(1.4426950408889634) + shifter;
+  const V n = shifted - shifter;
   const V r = (x - n * T(Tr::kLn2Hi)) - n * T(Tr::kLn2Lo);
   V p = L::broadcast(T(kInvFactorial[Tr::kDegree]));
   for (int k = Tr::kDegree - 1; k >= 0; --k) p = p * r + T(kInvFactorial[k]);
-  const M e = (L::to_int(n) + Tr::kExponentBias) << Tr::kMantissaBits;
+  const M ni = L::value_to_bits(shifted) - L::value_to_bits(L::broadcast(shifter));
+  const M e = (ni + Tr::kExponentBias) << Tr::kMantissaBits;
   return p * L::bits_to_value(e);
 }
 
+}  // namespace GEAL_SPLAT_ISA_NS
 }  // namespace cpu
 }  // namespace geal_splat

@@ -17,8 +17,8 @@
 #include <mutex>
 #include <vector>
 
+#include "cpu/hit_arrays.h"
 #include "cpu/raster_args.h"
-#include "cpu/tile_traversal.h"
 
 namespace geal_splat {
 namespace cpu {

@@ -59,6 +59,17 @@ struct RasterArgs {
   }
 };
 
+// Gradient outputs, zero on entry. Shapes as the inputs in RasterArgs.
+template <typename T>
+struct RasterGrads {
+  T* v_means2d = nullptr;      // [I, N, 2]
+  T* v_conics = nullptr;       // [I, N, 3]
+  T* v_colors = nullptr;       // [Jc, N, D]; unused when D == 0
+  T* v_opacities = nullptr;    // [Jo, N]
+  T* v_depths = nullptr;       // [I, N]; unused without a depth channel
+  T* v_backgrounds = nullptr;  // [I, D] or nullptr (no gradient wanted / no backgrounds)
+};
+
 // Expected depth divides by max(alpha, this), as gsplat does.
 constexpr double kExpectedDepthMinAlpha = 1e-10;
 

@@ -31,17 +31,7 @@
 
 namespace geal_splat {
 namespace cpu {
-
-// Gradient outputs, zero on entry. Shapes as the inputs in RasterArgs.
-template <typename T>
-struct RasterGrads {
-  T* v_means2d = nullptr;      // [I, N, 2]
-  T* v_conics = nullptr;       // [I, N, 3]
-  T* v_colors = nullptr;       // [Jc, N, D]; unused when D == 0
-  T* v_opacities = nullptr;    // [Jo, N]
-  T* v_depths = nullptr;       // [I, N]; unused without a depth channel
-  T* v_backgrounds = nullptr;  // [I, D] or nullptr (no gradient wanted / no backgrounds)
-};
+inline namespace GEAL_SPLAT_ISA_NS {
 
 // The gradient of one Gaussian of one tile.
 template <typename T>
@@ -107,10 +97,9 @@ struct BufferSink {
   }
 };
 
-// The backward's per-hit geometry runs in vectors of this many doubles (one 64-byte register).
-constexpr int kGeomLanes = 8;
-// Each Gaussian's hits in the log are padded to a multiple of kGeomLanes with no-op hits: zero
-// weight at this pixel slot past the tile, whose suffix stays 0, so they contribute exactly 0.
+// The backward's per-hit geometry runs in vectors of kGeomLanes<T> hits (lanes.h). Each Gaussian's
+// hits in the log are padded to a multiple of kGeomLanes with no-op hits: zero weight at this pixel
+// slot past the tile, whose suffix stays 0, so they contribute exactly 0.
 template <int TS>
 constexpr int kPadPixel = TS * TS;
 
@@ -120,7 +109,7 @@ struct BackwardScratch {
   TileList<T> g;
   TileState<T, TS> st;
   HitStorage<T> log;
-  std::vector<int64_t> kstart;  // [list size + 1] first log entry of each Gaussian (a multiple of kGeomLanes)
+  std::vector<int64_t> kstart;  // [list size + 1] first log entry of each Gaussian (a multiple of kGeomLanes<T>)
   std::vector<int32_t> knum;    // [list size] its real hits (the rest up to the next start is padding)
   std::vector<T> vcol, gc;
   std::vector<int64_t> pix;
@@ -131,7 +120,7 @@ struct BackwardScratch {
   std::vector<T> gdep, va, vbg, ftrans, planar;
   bool bad_log = false;  // a hit log pixel did not fit its tile
   explicit BackwardScratch(int64_t D)
-      : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes), pix(TS * TS + 1, 0), suffix(TS * TS + 1), accd(TS * TS),
+      : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes<T>), pix(TS * TS + 1, 0), suffix(TS * TS + 1), accd(TS * TS),
         gdep(TS * TS + 1), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS),
         planar(D <= 4 ? D * (TS * TS + 1) : 0) {}
 };
@@ -141,56 +130,58 @@ struct GeometryGrad {
   double vmx, vmy, vqa, vqb, vqc, vo;
 };
 
-// Walks one Gaussian's hits (padded to a multiple of kGeomLanes; see kPadPixel) in double vectors:
-// dL/dw_i per hit from channel_term(h, w) (a vector of kGeomLanes values of T for hits h..h+7 of
-// weights w), alpha's gradient from the pixel's suffix sum (the terms of the Gaussians behind it),
-// then the suffix update, then sigma's chain to the mean, conic and opacity. Every hit of one
-// Gaussian is a different pixel, so a vector's gather and scatter of suffix never collide (the
-// padding lanes share one slot, but write back its 0). The weights are recomputed in T exactly as
-// the forward computed them.
+// Walks one Gaussian's hits (padded to a multiple of kGeomLanes; see kPadPixel) in vectors: the
+// weights in T, recomputed exactly as the forward computed them, and dL/dw_i per hit from
+// channel_term(h, w) (kGeomLanes values of T for hits h.. of weights w); then, in double vectors of
+// kGeomDoubleLanes (the whole group, or its halves with SSE2), alpha's gradient from the pixel's
+// suffix sum (the terms of the Gaussians behind it), the suffix update, and sigma's chain to the
+// mean, conic and opacity. Every hit of one Gaussian is a different pixel, so a vector's gather and
+// scatter of suffix never collide (the padding lanes share one slot, but write back its 0).
 template <typename T, int TS, typename ChannelTerm>
 inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, T opk, T mx, T my, T qa, T qb, T qc,
                                       int64_t x0, int64_t y0, double* suffix, ChannelTerm&& channel_term) {
-  constexpr int G = kGeomLanes;
+  constexpr int G = kGeomLanes<T>, GD = kGeomDoubleLanes<T>;
   using LT = Lanes<T, G>;
-  using LD = Lanes<double, G>;
+  using LD = Lanes<double, GD>;
+  using VT = typename LT::V;
   using VD = typename LD::V;
   using Index = typename HitArrays<T>::Index;
   const double mxk = double(mx), myk = double(my), qak = double(qa), qbk = double(qb), qck = double(qc);
   const VD zero = LD::broadcast(0.0);
-  const typename LT::V alpha_max = LT::broadcast(T(kAlphaMax));
+  const VT alpha_max = LT::broadcast(T(kAlphaMax));
   VD vo = zero, vmx = zero, vmy = zero, vqa = zero, vqb = zero, vqc = zero;
   for (int64_t h = 0; h < padded; h += G) {
-    const typename LT::V gt = LT::load(hits.gauss + h), tt = LT::load(hits.trans + h);
-    const typename LT::V raw = opk * gt;
-    const typename LT::V alpha = raw < alpha_max ? raw : alpha_max;  // hit_alpha, lane-wise
-    const typename LT::V w = alpha * tt;
-    const VD rawd = __builtin_convertvector(raw, VD), td = __builtin_convertvector(tt, VD);
-    const VD gd = __builtin_convertvector(gt, VD), wd = __builtin_convertvector(w, VD);
-    const VD ad = __builtin_convertvector(alpha, VD);
-    const VD gcd = __builtin_convertvector(channel_term(h, w), VD);
-    const Index* idx = hits.p + h;
-    const VD suf = gather<double, G>(suffix, idx);
-    const VD v_a = td * gcd - suf / (1.0 - ad);
-    scatter<G>(suffix, idx, suf + gcd * wd);
-    // A clamped alpha does not depend on o or sigma (raw <= 0.99 in T, compared exactly in double).
-    const auto live = rawd <= double(T(kAlphaMax));
-    const VD v_sigma = live ? -v_a * rawd : zero;
-    vo += live ? v_a * gd : zero;
-    typename LT::M pi;
-    std::memcpy(&pi, idx, sizeof(pi));
-    const VD px = __builtin_convertvector(pi & Index(TS - 1), VD);
-    const VD py = __builtin_convertvector(pi >> kTileShift<TS>, VD);
-    const VD dx = mxk - (px + (double(x0) + 0.5));
-    const VD dy = myk - (py + (double(y0) + 0.5));
-    vmx += v_sigma * (qak * dx + qbk * dy);
-    vmy += v_sigma * (qbk * dx + qck * dy);
-    vqa += v_sigma * 0.5 * dx * dx;
-    vqb += v_sigma * dx * dy;
-    vqc += v_sigma * 0.5 * dy * dy;
+    const VT gt = LT::load(hits.gauss + h), tt = LT::load(hits.trans + h);
+    const VT raw = opk * gt;
+    const VT alpha = raw < alpha_max ? raw : alpha_max;  // hit_alpha, lane-wise
+    const VT w = alpha * tt;
+    const VT gct = channel_term(h, w);
+    const typename LT::M pi = LT::load_int(hits.p + h);
+    const VT pxt = LT::small_int_to_value(pi & Index(TS - 1)), pyt = LT::small_int_to_value(pi >> kTileShift<TS>);
+    auto chunk = [&]<int c>() {
+      const VD rawd = widen<T, c>(raw), td = widen<T, c>(tt), gd = widen<T, c>(gt), wd = widen<T, c>(w);
+      const VD ad = widen<T, c>(alpha), gcd = widen<T, c>(gct);
+      const Index* idx = hits.p + h + c * GD;
+      const VD suf = gather<double, GD>(suffix, idx);
+      const VD v_a = td * gcd - suf / (1.0 - ad);
+      scatter<GD>(suffix, idx, suf + gcd * wd);
+      // A clamped alpha does not depend on o or sigma (raw <= 0.99 in T, compared exactly in double).
+      const auto live = rawd <= double(T(kAlphaMax));
+      const VD v_sigma = live ? -v_a * rawd : zero;
+      vo += live ? v_a * gd : zero;
+      const VD dx = mxk - (widen<T, c>(pxt) + (double(x0) + 0.5));
+      const VD dy = myk - (widen<T, c>(pyt) + (double(y0) + 0.5));
+      vmx += v_sigma * (qak * dx + qbk * dy);
+      vmy += v_sigma * (qbk * dx + qck * dy);
+      vqa += v_sigma * 0.5 * dx * dx;
+      vqb += v_sigma * dx * dy;
+      vqc += v_sigma * 0.5 * dy * dy;
+    };
+    chunk.template operator()<0>();
+    if constexpr (G / GD == 2) chunk.template operator()<1>();
   }
-  return {horizontal_sum<double, G>(vmx), horizontal_sum<double, G>(vmy), horizontal_sum<double, G>(vqa),
-          horizontal_sum<double, G>(vqb), horizontal_sum<double, G>(vqc), horizontal_sum<double, G>(vo)};
+  return {horizontal_sum<double, GD>(vmx), horizontal_sum<double, GD>(vmy), horizontal_sum<double, GD>(vqa),
+          horizontal_sum<double, GD>(vqb), horizontal_sum<double, GD>(vqc), horizontal_sum<double, GD>(vo)};
 }
 
 // dL/dw_i = g_p . c_i (+ g_depth_p z_i) for a compile-time channel count kD (RGB, depth, ...), in
@@ -199,7 +190,7 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
 // gradient sum_p w_i g_p and the depth gradient lane-wise; total() reduces them.
 template <typename T, int kD>
 struct SmallChannelTerm {
-  using LT = Lanes<T, kGeomLanes>;
+  using LT = Lanes<T, kGeomLanes<T>>;
   using V = typename LT::V;
   const typename HitArrays<T>::Index* p;  // the Gaussian's hit pixels
   const T* planar;                        // [kD, stride] cotangents, or unused when kD == 0
@@ -218,20 +209,20 @@ struct SmallChannelTerm {
   V operator()(int64_t h, V w) {
     V acc = LT::broadcast(T(0));
     for (int d = 0; d < kD; ++d) {
-      const V gv = gather<T, kGeomLanes>(planar + d * stride, p + h);
+      const V gv = gather<T, kGeomLanes<T>>(planar + d * stride, p + h);
       acc += gv * c[d];
       vc[d] += w * gv;
     }
     if (gdep) {
-      const V gz = gather<T, kGeomLanes>(gdep, p + h);
+      const V gz = gather<T, kGeomLanes<T>>(gdep, p + h);
       acc += gz * z;
       vz += w * gz;
     }
     return acc;
   }
   void total(T* vcol, T& vz_out) const {
-    for (int d = 0; d < kD; ++d) vcol[d] = horizontal_sum<T, kGeomLanes>(vc[d]);
-    vz_out = horizontal_sum<T, kGeomLanes>(vz);
+    for (int d = 0; d < kD; ++d) vcol[d] = horizontal_sum<T, kGeomLanes<T>>(vc[d]);
+    vz_out = horizontal_sum<T, kGeomLanes<T>>(vz);
   }
 };
 
@@ -269,7 +260,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
         s.accd[hits.p[h]] += double(w * zk);
       }
     }
-    const int64_t padded = (nh + kGeomLanes - 1) / kGeomLanes * kGeomLanes;  // <= kHitCapacity<TS>
+    const int64_t padded = (nh + kGeomLanes<T> - 1) / kGeomLanes<T> * kGeomLanes<T>;  // <= kHitCapacity<TS>
     for (int64_t h = nh; h < padded; ++h) {
       hits.p[h] = kPadPixel<TS>;
       hits.gauss[h] = T(0);
@@ -390,7 +381,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       for (int64_t h = nh; h < padded; ++h) s.gc[h] = T(0);
       const T* gc = s.gc.data();
       geo = hit_geometry_grad<T, TS>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
-                                     s.suffix.data(), [gc](int64_t h, auto) { return Lanes<T, kGeomLanes>::load(gc + h); });
+                                     s.suffix.data(), [gc](int64_t h, auto) { return Lanes<T, kGeomLanes<T>>::load(gc + h); });
     }
     v.vmx = geo.vmx; v.vmy = geo.vmy; v.vqa = geo.vqa; v.vqb = geo.vqb; v.vqc = geo.vqc; v.vo = geo.vo;
     v.vz = double(vz);
@@ -490,5 +481,6 @@ bool rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
   return !bad_log.load();
 }
 
+}  // namespace GEAL_SPLAT_ISA_NS
 }  // namespace cpu
 }  // namespace geal_splat

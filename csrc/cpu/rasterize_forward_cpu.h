@@ -18,6 +18,7 @@
 
 namespace geal_splat {
 namespace cpu {
+inline namespace GEAL_SPLAT_ISA_NS {
 
 // Keeps the K largest weights of a pixel in decreasing order: a new weight goes after every kept
 // weight >= it, so equal weights keep the front-most first.
@@ -170,5 +171,6 @@ void rasterize_forward(const RasterArgs<T>& a, int64_t K, T* out_colors, T* out_
   });
 }
 
+}  // namespace GEAL_SPLAT_ISA_NS
 }  // namespace cpu
 }  // namespace geal_splat

@@ -1,9 +1,9 @@
 // The blend-order traversal of one tile, shared by the forward and the backward passes so that the
 // backward's replay sees the forward's transmittances bit for bit.
 //
-// Gaussians are visited front to back; each is evaluated on the rows of its pixel box in 64-byte
-// SIMD lane vectors (16 floats / 8 doubles; a compile-time width, so a row segment is a few vector
-// instructions: sigma, exp, alpha, the skip and stop tests and the transmittance update are
+// Gaussians are visited front to back; each is evaluated on the rows of its pixel box in SIMD lane
+// vectors of one register (16 / 8 / 4 floats with AVX-512 / AVX2 / SSE2; a compile-time width, so
+// a row segment is a few vector instructions: sigma, exp, alpha, the skip and stop tests and the transmittance update are
 // branch-free). The pixels it blends are compacted into a hit list, which the caller consumes
 // (forward: weights times channels; backward: a log to walk back to front).
 #pragma once
@@ -18,6 +18,7 @@
 
 #include "cpu/constants.h"
 #include "cpu/fast_exp.h"
+#include "cpu/hit_arrays.h"
 #include "cpu/lanes.h"
 #include "cpu/tile_list.h"
 
@@ -29,44 +30,7 @@
 
 namespace geal_splat {
 namespace cpu {
-
-// Blended (Gaussian, pixel) pairs as parallel arrays: tile-local pixel p = ly * TS + lx, exp(-sigma),
-// and T_i, the transmittance in front of the Gaussian.
-template <typename T>
-struct HitArrays {
-  using Index = typename LaneInt<T>::type;
-  Index* p;
-  T* gauss;
-  T* trans;
-  HitArrays offset(int64_t h) const { return {p + h, gauss + h, trans + h}; }
-};
-
-// Owned storage for hit arrays, grown on demand (geometrically; growth keeps the first `keep`
-// elements, and new room is left uninitialised: every hit is written before it is read).
-template <typename T>
-struct HitStorage {
-  using Index = typename LaneInt<T>::type;
-  std::unique_ptr<Index[]> p;
-  std::unique_ptr<T[]> gauss, trans;
-  int64_t capacity = 0;
-  void ensure(int64_t n, int64_t keep = 0) {
-    if (capacity >= n) return;
-    const int64_t m = std::max<int64_t>(n, 2 * capacity);
-    grow(p, m, keep);
-    grow(gauss, m, keep);
-    grow(trans, m, keep);
-    capacity = m;
-  }
-  HitArrays<T> arrays() { return {p.get(), gauss.get(), trans.get()}; }
-
- private:
-  template <typename U>
-  static void grow(std::unique_ptr<U[]>& v, int64_t m, int64_t keep) {
-    std::unique_ptr<U[]> w(new U[m]);
-    if (keep > 0) std::memcpy(w.get(), v.get(), sizeof(U) * keep);
-    v = std::move(w);
-  }
-};
+inline namespace GEAL_SPLAT_ISA_NS {
 
 // Transmittance of the pixels of a TS x TS tile (row stride TS). The sign is the stop flag: a pixel
 // that has stopped holds -T, so its final transmittance is |trans| and a live pixel has trans > 0.
@@ -96,9 +60,15 @@ template <int TS>
 constexpr int kTileShift = TS == 8 ? 3 : TS == 16 ? 4 : 5;
 static_assert((1 << kTileShift<8>) == 8 && (1 << kTileShift<16>) == 16 && (1 << kTileShift<32>) == 32);
 
-// Lanes of one blend row vector: 64 bytes, or the whole tile row when that is narrower.
+// Lanes of one blend row vector: one register of the target, or the whole tile row when that is
+// narrower.
 template <typename T, int TS>
-constexpr int kBlendLanes = TS < int(64 / sizeof(T)) ? TS : int(64 / sizeof(T));
+constexpr int kBlendLanes = TS < int(kSimdBytes / sizeof(T)) ? TS : int(kSimdBytes / sizeof(T));
+
+// Rows of the blend per loop step: two with AVX-512, whose 32 registers hold both rows' exps
+// side by side; one with the 16 registers of AVX2 and SSE2, where two rows spilled the loop's
+// invariants to the stack (tools/check_stack_traffic.py).
+constexpr int kBlendRowsPerStep = GEAL_SPLAT_ISA_LEVEL == 3 ? 2 : 1;
 
 // Room a hit buffer needs for one blend_gaussian call: TS * TS hits plus the compaction's slack.
 template <int TS>
@@ -156,6 +126,18 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
         nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hits.p + nh, gauss, hits.gauss + nh, t,
                                    hits.trans + nh);
     };
+    if constexpr (kBlendRowsPerStep == 1) {
+      for (int64_t ly = r0; ly <= r1; ++ly) {
+        const T dya = my - (py0 + T(ly));
+        const V sa = T(0.5) * (dxx + qc * dya * dya) + qb * dx * dya;
+        T* rowa = s.trans + ly * TS + x;
+        const V ta = L::load(rowa);
+        const M ca = in_box & (ta > T(0)) & (sa <= thr);
+        if (!any_true<T, W>(ca)) continue;
+        apply(ly, rowa, ta, ca, fast_exp<T, W>(-sa));
+      }
+      continue;
+    }
     // Two rows per step: their exps are independent, and side by side the core overlaps them (one
     // row's dependency chain is far longer than its instruction count).
     for (int64_t ly = r0; ly <= r1; ly += 2) {
@@ -196,5 +178,6 @@ inline void dispatch_tile_size(int64_t tile_size, F&& f) {
   }
 }
 
+}  // namespace GEAL_SPLAT_ISA_NS
 }  // namespace cpu
 }  // namespace geal_splat
