@@ -25,20 +25,31 @@ if(GEAL_SPLAT_SANITIZE)
 endif()
 
 enable_testing()
+# The x86-64 baseline (SSE2) path, or the build target's elsewhere.
 add_executable(test_kernels tests/cpp/test_kernels.cpp)
 target_link_libraries(test_kernels PRIVATE geal_splat_core)
 target_compile_options(test_kernels PRIVATE -Wall -Wextra -Wno-psabi -fopenmp-simd)
 add_test(NAME kernels COMMAND test_kernels)
 
-# The same tests built for this machine's vector unit, as setup.py builds the extension: with
-# -march=native the SIMD paths (AVX-512 compress-store compaction, reduce-add) replace the portable
-# ones, and both must pass.
-include(CheckCXXCompilerFlag)
-check_cxx_compiler_flag(-march=native GEAL_SPLAT_HAS_MARCH_NATIVE)
-if(GEAL_SPLAT_HAS_MARCH_NATIVE)
-  add_executable(test_kernels_native tests/cpp/test_kernels.cpp)
-  target_link_libraries(test_kernels_native PRIVATE geal_splat_core)
-  # -Wno-maybe-uninitialized: GCC 12's own AVX-512 extract intrinsics (_mm512_extractf64x4_pd) trip it.
-  target_compile_options(test_kernels_native PRIVATE -Wall -Wextra -Wno-maybe-uninitialized -fopenmp-simd -march=native)
-  add_test(NAME kernels_native COMMAND test_kernels_native)
+# The same tests once per x86-64 level of the extension's kernel units: the lane width and the
+# intrinsics of lanes.h follow the compiler's target (cpu/simd_target.h), so -march=x86-64-v3 / -v4
+# build the AVX2 and AVX-512 paths (SSE2 above). Each runs through isa_probe, which exits 77 (ctest:
+# skipped, with the reason printed) on a CPU without that level instead of dying of SIGILL.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+  add_executable(isa_probe tests/cpp/isa_probe.cpp)
+  foreach(level avx2 avx512)
+    if(level STREQUAL "avx2")
+      set(march x86-64-v3)
+    else()
+      set(march x86-64-v4)
+    endif()
+    add_executable(test_kernels_${level} tests/cpp/test_kernels.cpp)
+    target_link_libraries(test_kernels_${level} PRIVATE geal_splat_core)
+    # -Wno-(maybe-)uninitialized: GCC 12's own AVX-512 intrinsics (_mm512_extractf64x4_pd, the
+    # gathers) pass an undefined vector that trips them.
+    target_compile_options(test_kernels_${level} PRIVATE -Wall -Wextra -Wno-psabi -Wno-maybe-uninitialized
+                                                         -Wno-uninitialized -fopenmp-simd -march=${march})
+    add_test(NAME kernels_${level} COMMAND isa_probe ${level} $<TARGET_FILE:test_kernels_${level}>)
+    set_tests_properties(kernels_${level} PROPERTIES SKIP_RETURN_CODE 77)
+  endforeach()
 endif()

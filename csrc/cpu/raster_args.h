@@ -52,9 +52,15 @@ struct RasterArgs {
   int64_t opacity_row(int64_t image) const { return image / (I / Jo); }
   // (image, tile) items per parallel chunk, from the average work of an item (list length x pixels):
   // small renders run inline, since a parallel region costs more than they do.
+  // A render whose whole work is below kSerialWork (about a millisecond on one core) runs as one
+  // chunk, i.e. inline: a parallel region then gains a fraction of a millisecond on an idle core,
+  // but waits a whole scheduler slice for its second thread whenever another process holds that
+  // core (scene (b) of issue 9 took 80 ms on 2 threads against 3 ms on one).
+  static constexpr int64_t kSerialWork = int64_t(1) << 23;
   int64_t items_grain() const {
     const int64_t items = std::max<int64_t>(I * tiles(), 1);
     const int64_t work = (M / items + 1) * tile_size * tile_size * (out_channels() / 4 + 4);
+    if (work * items < kSerialWork) return items;
     return std::max<int64_t>(1, (int64_t(1) << 18) / work);
   }
 };
