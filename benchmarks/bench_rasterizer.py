@@ -4,7 +4,9 @@ Usage:
     python benchmarks/bench_rasterizer.py [--quick] [--out benchmarks/results] [--resume]
 
 Writes ``bench_rasterizer.json`` (every measurement), ``bench_rasterizer.md`` (tables, floors, the
-blend loop against the machine's limit) and PNG plots into --out.
+blend loop against the machine's limit) and PNG plots into --out. First, ``bench_isa_floors.py``
+times every ISA path this CPU runs (baseline / avx2 / avx512) against the scalar C++ baseline
+(``isa_floors.{json,md}``, included in the md). Every table names the CPU model and the ISA path.
 
 Method:
 - Each configuration runs in a fresh Python subprocess (``--worker``), so that its peak resident
@@ -435,7 +437,8 @@ def main(argv=None) -> int:
     parser.add_argument("--oracle-budget", type=float, default=None,
                         help="seconds for all dense-oracle runs together (default 120 quick, 360 full)")
     parser.add_argument("--only", default=None,
-                        help="comma-separated groups to run: a, b, tile, gaussians, big, resolution, channels, breakdown")
+                        help="comma-separated groups to run: isa (every ISA path against the scalar baseline, "
+                             "bench_isa_floors.py), a, b, tile, gaussians, big, resolution, channels, breakdown")
     parser.add_argument("--refresh", default=None,
                         help="with --resume: comma-separated groups whose kernel runs are measured again")
     parser.add_argument("--report-only", action="store_true", help="re-write MD/PNG from the existing JSON")
@@ -449,6 +452,13 @@ def main(argv=None) -> int:
         return 0
     from bench_report import write_report
 
+    groups = args.only.split(",") if args.only else None
+    if not args.report_only and (groups is None or "isa" in groups):
+        # Every ISA path this CPU runs against the scalar C++ baseline, in a fresh process.
+        cmd = [sys.executable, os.path.join(HERE, "bench_isa_floors.py"), "--out", args.out] + (["--quick"] if args.quick else [])
+        subprocess.run(cmd, check=True)
+        if groups == ["isa"]:
+            return 0
     if args.report_only:
         with open(os.path.join(args.out, "bench_rasterizer.json")) as f:
             doc = json.load(f)

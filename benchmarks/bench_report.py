@@ -261,6 +261,8 @@ def write_report(doc: dict, out: str) -> str:
     errors = [r for r in runs if "error" in r]
     bd_table, limit_table = _breakdown(runs, doc)
     pngs = _plots(runs, out)
+    isa = info.get("build_info", {}).get("isa", "?")
+    where = f"_CPU: {info.get('cpu_model', '?')}; geal_splat kernel path: {isa}._"
     md = [
         "# geal_splat rasterizer benchmarks",
         "",
@@ -332,6 +334,13 @@ def write_report(doc: dict, out: str) -> str:
         *[f"![{p}]({p})" for p in pngs],
         "",
     ]
+    # Every table names the CPU and the ISA path it ran on (the kernels are chosen at run time).
+    md = [x for line in md for x in ((line, "", where) if isinstance(line, str) and line.startswith("## ") else (line,))]
+    isa_md = os.path.join(out, "isa_floors.md")
+    if os.path.exists(isa_md):
+        with open(isa_md) as f:
+            md += ["", "## ISA paths against the scalar baseline (benchmarks/bench_isa_floors.py)", "",
+                   f.read().split("\n", 1)[1].strip(), ""]
     if errors:
         md += ["## Errors", ""] + [f"- {r['label']} ({r['impl']} {r['pass']}): `{r['error'].strip().splitlines()[-1]}`"
                                    for r in errors]

@@ -328,7 +328,21 @@ inline typename Lanes<double, kGeomDoubleLanes<T>>::V widen(typename Lanes<T, kG
   using VD = typename Lanes<double, kGeomDoubleLanes<T>>::V;
   if constexpr (kGeomDoubleLanes<T> == kGeomLanes<T>) {
     static_assert(c == 0);
-    return __builtin_convertvector(v, VD);
+    if constexpr (sizeof(T) == 8) {
+      return v;
+    } else {
+      // The intrinsics: GCC's generic tuning lowered the AVX2 convertvector to two halves through
+      // the stack (vmovhps to memory, vcvtps2pd from it).
+#if GEAL_SPLAT_ISA_LEVEL == 3
+      const __m512d d = _mm512_cvtps_pd(reinterpret_cast<__m256&>(v));
+      return reinterpret_cast<const VD&>(d);
+#elif GEAL_SPLAT_ISA_LEVEL == 2
+      const __m256d d = _mm256_cvtps_pd(reinterpret_cast<__m128&>(v));
+      return reinterpret_cast<const VD&>(d);
+#else
+      return __builtin_convertvector(v, VD);
+#endif
+    }
   } else {
 #if GEAL_SPLAT_ISA_LEVEL == 1
     static_assert(sizeof(T) == 4 && kGeomLanes<T> == 4 && kGeomDoubleLanes<T> == 2);

@@ -146,7 +146,10 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
   using VT = typename LT::V;
   using VD = typename LD::V;
   using Index = typename HitArrays<T>::Index;
-  const double mxk = double(mx), myk = double(my), qak = double(qa), qbk = double(qb), qck = double(qc);
+  // The mean relative to the tile's first pixel centre, and the conic's halves folded into the
+  // final sums: fewer loop invariants, which spilled to the stack on the 16 registers of AVX2.
+  const double mxk = double(mx) - (double(x0) + 0.5), myk = double(my) - (double(y0) + 0.5);
+  const double qak = double(qa), qbk = double(qb), qck = double(qc);
   const VD zero = LD::broadcast(0.0);
   const VT alpha_max = LT::broadcast(T(kAlphaMax));
   VD vo = zero, vmx = zero, vmy = zero, vqa = zero, vqb = zero, vqc = zero;
@@ -169,19 +172,19 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
       const auto live = rawd <= double(T(kAlphaMax));
       const VD v_sigma = live ? -v_a * rawd : zero;
       vo += live ? v_a * gd : zero;
-      const VD dx = mxk - (widen<T, c>(pxt) + (double(x0) + 0.5));
-      const VD dy = myk - (widen<T, c>(pyt) + (double(y0) + 0.5));
+      const VD dx = mxk - widen<T, c>(pxt);
+      const VD dy = myk - widen<T, c>(pyt);
       vmx += v_sigma * (qak * dx + qbk * dy);
       vmy += v_sigma * (qbk * dx + qck * dy);
-      vqa += v_sigma * 0.5 * dx * dx;
+      vqa += v_sigma * dx * dx;  // times 0.5 below
       vqb += v_sigma * dx * dy;
-      vqc += v_sigma * 0.5 * dy * dy;
+      vqc += v_sigma * dy * dy;  // times 0.5 below
     };
     chunk.template operator()<0>();
     if constexpr (G / GD == 2) chunk.template operator()<1>();
   }
-  return {horizontal_sum<double, GD>(vmx), horizontal_sum<double, GD>(vmy), horizontal_sum<double, GD>(vqa),
-          horizontal_sum<double, GD>(vqb), horizontal_sum<double, GD>(vqc), horizontal_sum<double, GD>(vo)};
+  return {horizontal_sum<double, GD>(vmx), horizontal_sum<double, GD>(vmy), 0.5 * horizontal_sum<double, GD>(vqa),
+          horizontal_sum<double, GD>(vqb), 0.5 * horizontal_sum<double, GD>(vqc), horizontal_sum<double, GD>(vo)};
 }
 
 // dL/dw_i = g_p . c_i (+ g_depth_p z_i) for a compile-time channel count kD (RGB, depth, ...), in

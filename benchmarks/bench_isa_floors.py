@@ -1,0 +1,275 @@
+"""Issue 9's floors: every ISA path of geal_splat against the scalar C++ baseline, one thread.
+
+Usage:
+    python benchmarks/bench_isa_floors.py [--repeats 7] [--out benchmarks/results] [--quick]
+
+For each scene, in one process, the ISA paths this CPU runs (geal_splat.set_isa) and the scalar
+baseline (benchmarks/scalar_baseline, handed the projected 2D Gaussians: its projection costs
+nothing) are timed in turn, round after round, so that load from other jobs falls on all of them
+alike. Times are the CPU time of the calling thread (time.thread_time; torch runs one thread), the
+median of the rounds. geal_splat's time is the whole ``rasterization()`` call (projection, binning,
+compositing; forward under no_grad, or forward + ``autograd.grad`` of (render, alphas) with fixed
+random cotangents to every input). The baseline's render is checked against geal_splat's first.
+
+Also measured: the D <= 4 path against the general one on the same Gaussians (4 channels against
+5, and RGB against 64 channels); and scene (b) on 2 threads while another process keeps one core
+busy, against 1 thread (wall time, the default path).
+
+Writes isa_floors.json and isa_floors.md into --out; prints the table.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+# (key, label, scene, render mode, floor on baseline time / path time for fwd and fwd+bwd)
+SCENES = [
+    ("b", "(b) 2048 G RGB 112^2, 1 view", dict(objects=1, object=6, gaussians=2048, channels=3, views=[4]), "RGB",
+     {"fwd": 3.0, "fwdbwd": 3.0}),
+    ("b20k", "20,000 G RGB 112^2, 1 view", dict(objects=1, object=6, gaussians=20000, channels=3, views=[4]), "RGB",
+     {"fwdbwd": 3.0}),
+    ("a", "(a) GEAL 8 obj x 12 views 112^2, 2048 G, 64 ch + ED", dict(objects=8, gaussians=2048, channels=64,
+                                                                      views=None), "RGB+ED", {"fwdbwd": 4.0}),
+]
+# The D <= 4 path against the general one: the same 2048 Gaussians of (b), only the channels differ.
+CHANNEL_SCENES = [(d, dict(objects=1, object=6, gaussians=2048, channels=d, views=[4])) for d in (3, 4, 5, 64)]
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = f.read().splitlines()
+        model = next(l.split(":", 1)[1].strip() for l in lines if l.startswith("model name"))
+        fam = next((l.split(":", 1)[1].strip() for l in lines if l.startswith("cpu family")), "?")
+        mod = next((l.split(":", 1)[1].strip() for l in lines if l.startswith("model\t")), "?")
+        return f"{model} (family {fam} model {mod})"
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
+def build_scene(spec: dict):
+    import torch
+    from geal_workload import geal_batch
+
+    s = geal_batch(n_objects=spec["objects"], n_points=spec["gaussians"], n_views=12, width=112, height=112,
+                   channels=spec["channels"], seed=0, first_object=spec.get("object") or 0)
+    if spec.get("views") is not None:
+        idx = torch.tensor(spec["views"])
+        s["viewmats"], s["Ks"] = s["viewmats"][:, idx].contiguous(), s["Ks"][:, idx].contiguous()
+    return s
+
+
+class Case:
+    """One scene: geal_splat's steps and the baseline's, with fixed cotangents."""
+
+    def __init__(self, scene, mode: str):
+        import torch
+
+        import geal_splat
+        from scalar_baseline import ScalarRasterizer
+
+        self.torch, self.gs = torch, geal_splat
+        self.scene, self.mode = scene, mode
+        W, H = scene["width"], scene["height"]
+        self.fixed = dict(viewmats=scene["viewmats"], Ks=scene["Ks"], width=W, height=H, render_mode=mode)
+        self.leaves = {k: scene[k].clone().requires_grad_(True) for k in ("means", "quats", "scales", "opacities",
+                                                                           "colors")}
+        S, C = scene["viewmats"].shape[:2]
+        D = scene["colors"].shape[-1] if mode.startswith("RGB") else 0
+        depth = 2 if mode.endswith("+ED") else 1 if mode.endswith("+D") else 0
+        g = torch.Generator().manual_seed(0)
+        self.cot_render = torch.randn(S, C, H, W, D + (1 if depth else 0), generator=g)
+        self.cot_alpha = torch.randn(S, C, H, W, 1, generator=g)
+        with torch.no_grad():
+            m2, con, dep, radii = torch.ops.geal_splat.projection_ewa(
+                scene["means"], scene["quats"], scene["scales"], None, scene["viewmats"], scene["Ks"], W, H, 0.3,
+                0.01, 1e10)
+        N = scene["means"].shape[1]
+        opac = (scene["opacities"][:, None, :] * (radii > 0)).reshape(S * C, N)
+        self.base = ScalarRasterizer(m2.reshape(S * C, N, 2).numpy(), con.reshape(S * C, N, 3).numpy(),
+                                     opac.contiguous().numpy(), scene["colors"].numpy() if D else None,
+                                     dep.reshape(S * C, N).contiguous().numpy(), W, H, depth)
+        self.v_out = self.cot_render.reshape(S * C, H, W, -1).numpy()
+        self.v_alpha = self.cot_alpha.reshape(S * C, H, W).numpy()
+
+    def check(self) -> float:
+        """Largest difference between the baseline's render (and alpha) and geal_splat's."""
+        import numpy as np
+
+        with self.torch.no_grad():
+            render, alphas, _ = self.gs.rasterization(**self.leaves, **self.fixed)
+        out, alpha = self.base.forward()
+        I = out.shape[0]
+        diff = max(float(np.abs(out - render.reshape(I, *out.shape[1:]).numpy()).max()),
+                   float(np.abs(alpha - alphas.reshape(alpha.shape).numpy()).max()))
+        return diff
+
+    def gs_fwd(self):
+        with self.torch.no_grad():
+            self.gs.rasterization(**self.leaves, **self.fixed)
+
+    def gs_fwdbwd(self):
+        render, alphas, _ = self.gs.rasterization(**self.leaves, **self.fixed)
+        self.torch.autograd.grad([render, alphas], list(self.leaves.values()),
+                                 grad_outputs=[self.cot_render, self.cot_alpha])
+
+    def base_fwd(self):
+        self.base.forward()
+
+    def base_fwdbwd(self):
+        self.base.forward()
+        self.base.backward(self.v_out, self.v_alpha)
+
+
+def cpu_time(fn) -> float:
+    t0 = time.thread_time()
+    fn()
+    return time.thread_time() - t0
+
+
+def measure(case: Case, paths, passes, repeats: int) -> dict:
+    """{(who, pass): [times]} with who = a path name or 'scalar', interleaved round by round."""
+    import geal_splat
+
+    times = {}
+    for p in passes:  # warm-up: lists, allocations, the baseline's compile
+        for path in paths:
+            geal_splat.set_isa(path)
+            getattr(case, f"gs_{p}")()
+        getattr(case, f"base_{p}")()
+    for _ in range(repeats):
+        for p in passes:
+            for path in paths:
+                geal_splat.set_isa(path)
+                times.setdefault((path, p), []).append(cpu_time(getattr(case, f"gs_{p}")))
+            times.setdefault(("scalar", p), []).append(cpu_time(getattr(case, f"base_{p}")))
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def contention(case: Case, repeats: int) -> dict:
+    """Wall time of fwd+bwd on 1 thread, then on 2 threads while a busy process holds a core."""
+    import torch
+
+    def wall(n):
+        torch.set_num_threads(n)
+        case.gs_fwdbwd()
+        t = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            case.gs_fwdbwd()
+            t.append(time.perf_counter() - t0)
+        return statistics.median(t)
+
+    one = wall(1)
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.5)
+        two_busy = wall(2)
+    finally:
+        busy.kill()
+        busy.wait()
+    torch.set_num_threads(1)
+    return {"one_thread_s": one, "two_threads_busy_core_s": two_busy, "ratio": two_busy / one, "floor": 1.5}
+
+
+def run(args) -> dict:
+    import torch
+
+    import geal_splat
+
+    torch.set_num_threads(1)
+    paths = geal_splat.build_info()["isa_available"]
+    doc = {"cpu": cpu_model(), "paths": paths, "compiled": geal_splat.build_info()["isa_compiled"],
+           "torch": torch.__version__, "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+           "loadavg_start": os.getloadavg(), "repeats": args.repeats, "timing": "median thread CPU time, 1 thread",
+           "baseline": "benchmarks/scalar_baseline (g++ -O3 -march=native, one thread, per-pixel depth-sorted "
+                       "lists, no tiles, no explicit SIMD; handed the projected 2D Gaussians)",
+           "scenes": [], "channels": [], "contention": None}
+    scenes = SCENES[:2] if args.quick else SCENES
+    for key, label, spec, mode, floors in scenes:
+        case = Case(build_scene(spec), mode)
+        diff = case.check()
+        passes = ("fwd", "fwdbwd")
+        t = measure(case, paths, passes, args.repeats)
+        rows = []
+        for p in passes:
+            for path in paths:
+                ratio = t[("scalar", p)] / t[(path, p)]
+                rows.append({"pass": p, "path": path, "geal_splat_s": t[(path, p)], "scalar_s": t[("scalar", p)],
+                             "speedup": ratio, "floor": floors.get(p), "holds": None if p not in floors else ratio >= floors[p]})
+        doc["scenes"].append({"key": key, "label": label, "mode": mode, "max_render_diff": diff, "rows": rows})
+        print(f"{label}: render diff vs baseline {diff:.2e}", flush=True)
+        case.base.free()
+    for d, spec in CHANNEL_SCENES:
+        case = Case(build_scene(spec), "RGB")
+        t = measure(case, paths, ("fwd", "fwdbwd"), args.repeats)
+        doc["channels"].append({"channels": d, **{f"{path}_{p}_s": t[(path, p)] for path in paths
+                                                   for p in ("fwd", "fwdbwd")}})
+        case.base.free()
+    case = Case(build_scene(SCENES[0][2]), "RGB")
+    geal_splat.set_isa(paths[-1])
+    doc["contention"] = dict(contention(case, args.repeats), path=paths[-1])
+    doc["loadavg_end"] = os.getloadavg()
+    doc["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+    return doc
+
+
+def markdown(doc: dict) -> str:
+    ms = lambda s: f"{s * 1e3:.2f} ms" if s < 1 else f"{s:.3f} s"  # noqa: E731
+    out = [f"# ISA paths against the scalar baseline ({doc['started']})", "",
+           f"CPU: **{doc['cpu']}**; paths run: {', '.join(doc['paths'])} (compiled: {', '.join(doc['compiled'])}); "
+           f"torch {doc['torch']}; {doc['timing']}, {doc['repeats']} interleaved rounds; 1-minute load average "
+           f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end.", "",
+           f"Baseline: {doc['baseline']}.", "",
+           "| scene | pass | path | geal_splat | scalar baseline | speed-up | floor | holds |",
+           "|---|---|---|---|---|---|---|---|"]
+    for s in doc["scenes"]:
+        for r in s["rows"]:
+            floor = f"≥ {r['floor']:.0f}×" if r["floor"] else "–"
+            holds = "–" if r["holds"] is None else ("yes" if r["holds"] else "**no**")
+            out.append(f"| {s['label']} | {r['pass']} | {r['path']} | {ms(r['geal_splat_s'])} | {ms(r['scalar_s'])} | "
+                       f"{r['speedup']:.1f}× | {floor} | {holds} |")
+    out += ["", "Baseline render against geal_splat's (max |difference|): " +
+            ", ".join(f"{s['label']} {s['max_render_diff']:.1e}" for s in doc["scenes"]) + ".", "",
+            "## D ≤ 4 path against the general path (2048 G of (b), 112², 1 view)", "",
+            "| channels | kernel path | " + " | ".join(f"{p} fwd | {p} fwd+bwd" for p in doc["paths"]) + " |",
+            "|---|---|" + "---|---|" * len(doc["paths"])]
+    for c in doc["channels"]:
+        kind = "D ≤ 4" if c["channels"] <= 4 else "general"
+        out.append(f"| {c['channels']} | {kind} | " + " | ".join(f"{ms(c[f'{p}_fwd_s'])} | {ms(c[f'{p}_fwdbwd_s'])}"
+                                                                for p in doc["paths"]) + " |")
+    c = doc["contention"]
+    out += ["", f"## (b) fwd+bwd on 2 threads with one core kept busy by another process ({c['path']}, wall time)", "",
+            f"1 thread: {ms(c['one_thread_s'])}; 2 threads, one core busy: {ms(c['two_threads_busy_core_s'])}; "
+            f"ratio {c['ratio']:.2f} (floor ≤ {c['floor']})."]
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=7, help="interleaved rounds per scene (median)")
+    ap.add_argument("--quick", action="store_true", help="skip the GEAL batch")
+    ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    args = ap.parse_args(argv)
+    doc = run(args)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "isa_floors.json"), "w") as f:
+        json.dump(doc, f, indent=1)
+    md = markdown(doc)
+    with open(os.path.join(args.out, "isa_floors.md"), "w") as f:
+        f.write(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
