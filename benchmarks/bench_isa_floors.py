@@ -13,7 +13,8 @@ random cotangents to every input). The baseline's render is checked against geal
 
 Also measured: the D <= 4 path against the general one on the same Gaussians (4 channels against
 5, and RGB against 64 channels); and scene (b) on 2 threads while another process keeps one core
-busy, against 1 thread (wall time, the default path).
+busy, against 1 thread (wall time, the default path): the whole call, the ops after projection
+(binning, compositing forward and backward) and the projection forward alone.
 
 Writes isa_floors.json and isa_floors.md into --out; prints the table.
 """
@@ -94,6 +95,8 @@ class Case:
                 scene["means"], scene["quats"], scene["scales"], None, scene["viewmats"], scene["Ks"], W, H, 0.3,
                 0.01, 1e10)
         N = scene["means"].shape[1]
+        self.projected = (m2.reshape(S * C, N, 2), con.reshape(S * C, N, 3), dep.reshape(S * C, N),
+                          radii.reshape(S * C, N))
         opac = (scene["opacities"][:, None, :] * (radii > 0)).reshape(S * C, N)
         self.base = ScalarRasterizer(m2.reshape(S * C, N, 2).numpy(), con.reshape(S * C, N, 3).numpy(),
                                      opac.contiguous().numpy(), scene["colors"].numpy() if D else None,
@@ -121,6 +124,20 @@ class Case:
         render, alphas, _ = self.gs.rasterization(**self.leaves, **self.fixed)
         self.torch.autograd.grad([render, alphas], list(self.leaves.values()),
                                  grad_outputs=[self.cot_render, self.cot_alpha])
+
+    def ops_fwdbwd(self):
+        """Binning, compositing forward (with its hit log) and backward: the ops after projection."""
+        ops, (m2, con, dep, radii) = self.torch.ops.geal_splat, self.projected
+        W, H, opac, col = self.scene["width"], self.scene["height"], self.scene["opacities"], self.scene["colors"]
+        off, ids = ops.intersect_tiles(m2, con, opac, dep, radii, W, H, 16)
+        out = ops.rasterize_to_pixels(m2, con, col, opac, None, None, off, ids, W, H, 16, 0, False, True)
+        ops.rasterize_to_pixels_backward(m2, con, col, opac, None, None, off, ids, W, H, 16, False, out[0], out[1],
+                                         out[4], out[5], out[6])
+
+    def projection(self):
+        s = self.scene
+        self.torch.ops.geal_splat.projection_ewa(s["means"], s["quats"], s["scales"], None, s["viewmats"], s["Ks"],
+                                                 s["width"], s["height"], 0.3, 0.01, 1e10)
 
     def base_fwd(self):
         self.base.forward()
@@ -159,26 +176,28 @@ def contention(case: Case, repeats: int) -> dict:
     """Wall time of fwd+bwd on 1 thread, then on 2 threads while a busy process holds a core."""
     import torch
 
-    def wall(n):
+    def wall(n, fn):
         torch.set_num_threads(n)
-        case.gs_fwdbwd()
+        fn()
         t = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            case.gs_fwdbwd()
+            fn()
             t.append(time.perf_counter() - t0)
         return statistics.median(t)
 
-    one = wall(1)
+    parts = {"whole": case.gs_fwdbwd, "ops_after_projection": case.ops_fwdbwd, "projection_forward": case.projection}
+    one = {k: wall(1, f) for k, f in parts.items()}
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         time.sleep(0.5)
-        two_busy = wall(2)
+        two = {k: wall(2, f) for k, f in parts.items()}
     finally:
         busy.kill()
         busy.wait()
     torch.set_num_threads(1)
-    return {"one_thread_s": one, "two_threads_busy_core_s": two_busy, "ratio": two_busy / one, "floor": 1.5}
+    return {"one_thread_s": one["whole"], "two_threads_busy_core_s": two["whole"], "ratio": two["whole"] / one["whole"],
+            "floor": 1.5, "parts_one_thread_s": one, "parts_two_threads_busy_core_s": two}
 
 
 def run(args) -> dict:
@@ -250,7 +269,10 @@ def markdown(doc: dict) -> str:
     c = doc["contention"]
     out += ["", f"## (b) fwd+bwd on 2 threads with one core kept busy by another process ({c['path']}, wall time)", "",
             f"1 thread: {ms(c['one_thread_s'])}; 2 threads, one core busy: {ms(c['two_threads_busy_core_s'])}; "
-            f"ratio {c['ratio']:.2f} (floor ≤ {c['floor']})."]
+            f"ratio {c['ratio']:.2f} (floor ≤ {c['floor']}).", "",
+            "| part | 1 thread | 2 threads, one core busy |", "|---|---|---|"]
+    for k, t1 in c["parts_one_thread_s"].items():
+        out.append(f"| {k} | {ms(t1)} | {ms(c['parts_two_threads_busy_core_s'][k])} |")
     return "\n".join(out) + "\n"
 
 
