@@ -31,6 +31,14 @@ target_link_libraries(test_kernels PRIVATE geal_splat_core)
 target_compile_options(test_kernels PRIVATE -Wall -Wextra -Wno-psabi -fopenmp-simd)
 add_test(NAME kernels COMMAND test_kernels)
 
+# The portable form of lanes.h (no intrinsics: what aarch64 builds, NEON through the vector
+# extension alone), forced on any machine.
+add_executable(test_kernels_generic tests/cpp/test_kernels.cpp)
+target_link_libraries(test_kernels_generic PRIVATE geal_splat_core)
+target_compile_definitions(test_kernels_generic PRIVATE GEAL_SPLAT_ISA_LEVEL=0)
+target_compile_options(test_kernels_generic PRIVATE -Wall -Wextra -Wno-psabi -fopenmp-simd)
+add_test(NAME kernels_generic COMMAND test_kernels_generic)
+
 # The same tests once per x86-64 level of the extension's kernel units: the lane width and the
 # intrinsics of lanes.h follow the compiler's target (cpu/simd_target.h), so -march=x86-64-v3 / -v4
 # build the AVX2 and AVX-512 paths (SSE2 above). Each runs through isa_probe, which exits 77 (ctest:

@@ -150,7 +150,7 @@ inline __m256i left_pack_control(uint32_t entry) {
 // Bit i set where lane i of m is true (-1).
 template <typename T, int W>
 inline unsigned mask_bits(typename Lanes<T, W>::M m) {
-  constexpr int kBytes = int(W * sizeof(T));
+  [[maybe_unused]] constexpr int kBytes = int(W * sizeof(T));
 #if GEAL_SPLAT_ISA_LEVEL == 3
   if constexpr (kBytes == 64) {
     if constexpr (sizeof(T) == 4) return _mm512_movepi32_mask(reinterpret_cast<__m512i&>(m));
@@ -190,7 +190,7 @@ inline int count_true(typename Lanes<T, W>::M m) {
 // Sum of the lanes of v: a halving tree of register adds.
 template <typename T, int W>
 inline T horizontal_sum(typename Lanes<T, W>::V v) {
-  constexpr int kBytes = int(W * sizeof(T));
+  [[maybe_unused]] constexpr int kBytes = int(W * sizeof(T));
 #if GEAL_SPLAT_ISA_LEVEL >= 1
   __m128 s4;    // float: four partial sums
   __m128d s2;   // double: two partial sums
@@ -245,8 +245,8 @@ inline T horizontal_sum(typename Lanes<T, W>::V v) {
 template <typename T, int W, typename Idx>
 inline typename Lanes<T, W>::V gather(const T* base, const Idx* idx) {
   using L = Lanes<T, W>;
-  using V = typename L::V;
-  constexpr int kBytes = int(W * sizeof(T));
+  using V [[maybe_unused]] = typename L::V;
+  [[maybe_unused]] constexpr int kBytes = int(W * sizeof(T));
 #if GEAL_SPLAT_ISA_LEVEL == 3
   if constexpr (W == 8) {
     if constexpr (sizeof(T) == 8) {
@@ -366,7 +366,7 @@ inline int compress_lanes(typename Lanes<T, W>::M keep, typename Lanes<T, W>::M 
                           typename LaneInt<T>::type* __restrict out_ints, typename Lanes<T, W>::V a,
                           T* __restrict out_a, typename Lanes<T, W>::V b, T* __restrict out_b) {
   using I = typename LaneInt<T>::type;
-  constexpr int kBytes = int(W * sizeof(T));
+  [[maybe_unused]] constexpr int kBytes = int(W * sizeof(T));
   const unsigned k = mask_bits<T, W>(keep);
 #if GEAL_SPLAT_ISA_LEVEL == 3
   if constexpr (kBytes == 64) {
