@@ -52,11 +52,28 @@ struct RasterArgs {
   int64_t opacity_row(int64_t image) const { return image / (I / Jo); }
   // (image, tile) items per parallel chunk, from the average work of an item (list length x pixels):
   // small renders run inline, since a parallel region costs more than they do.
+  // A render whose whole work is below kSerialWork (about a millisecond on one core) runs as one
+  // chunk, i.e. inline: a parallel region then gains a fraction of a millisecond on an idle core,
+  // but waits a whole scheduler slice for its second thread whenever another process holds that
+  // core (scene (b) of issue 9 took 80 ms on 2 threads against 3 ms on one).
+  static constexpr int64_t kSerialWork = int64_t(1) << 23;
   int64_t items_grain() const {
     const int64_t items = std::max<int64_t>(I * tiles(), 1);
     const int64_t work = (M / items + 1) * tile_size * tile_size * (out_channels() / 4 + 4);
+    if (work * items < kSerialWork) return items;
     return std::max<int64_t>(1, (int64_t(1) << 18) / work);
   }
+};
+
+// Gradient outputs, zero on entry. Shapes as the inputs in RasterArgs.
+template <typename T>
+struct RasterGrads {
+  T* v_means2d = nullptr;      // [I, N, 2]
+  T* v_conics = nullptr;       // [I, N, 3]
+  T* v_colors = nullptr;       // [Jc, N, D]; unused when D == 0
+  T* v_opacities = nullptr;    // [Jo, N]
+  T* v_depths = nullptr;       // [I, N]; unused without a depth channel
+  T* v_backgrounds = nullptr;  // [I, D] or nullptr (no gradient wanted / no backgrounds)
 };
 
 // Expected depth divides by max(alpha, this), as gsplat does.
