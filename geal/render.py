@@ -172,11 +172,14 @@ class _SigmaCache:
         if points.requires_grad or points.device.type != "cpu" or self.max_clouds <= 0:
             return compute(points)
         keys = [self.key(cloud) for cloud in points]
-        missing = [i for i, k in enumerate(keys) if k not in self.entries]
+        missing: dict = {}  # key -> first sample holding it: each missing cloud computed once
+        for i, k in enumerate(keys):
+            if k not in self.entries:
+                missing.setdefault(k, i)
         if missing:
-            fresh = compute(points[missing])
-            for i, sigma in zip(missing, fresh):
-                self.entries[keys[i]] = sigma.clone()
+            fresh = compute(points[list(missing.values())])
+            for k, sigma in zip(missing, fresh):
+                self.entries[k] = sigma.clone()
         out = torch.stack([self.entries[k] for k in keys])
         for k in keys:
             self.entries.move_to_end(k)

@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from geal.models.losses import consistency_loss
 
 COVERAGE_THRESHOLD = 0.5
 
@@ -107,5 +108,4 @@ class CAM(nn.Module):
         # Alpha-normalised splat: the visibility-weighted mean feature of the pixel's points, on the
         # same scale as the 2D features however opaque the pixel is.
         splat = rendered[covered][:, :-1] / coverage[covered].clamp_min(COVERAGE_THRESHOLD)[:, None]
-        squared = (splat - target[covered]).square()
-        return squared.sum() / max(squared.numel(), 1)  # 0, not NaN, when no pixel is covered
+        return consistency_loss(splat, target[covered])  # 0 when no pixel is covered

@@ -285,22 +285,21 @@ class GEAL(nn.Module):
         text = self.text_proj3d(hidden.to(device), mask.to(device))
         mask = mask.to(device)
         pn = self.pointnet(points)  # per distinct cloud
-        neighbours, pooled_weights, aligned = [], [], []
+        neighbours, aligned = [], []  # per level: 3-NN of every point (per cloud), text-aligned features
         for (xyz, feat), proj, align in zip(pn["levels"], self.level_proj3d, self.align3d):
-            idx, weight = three_nn_weights(points, xyz)  # [U, N, k] (the question cannot change them)
-            neighbours.append((clouds.per_sample(idx), clouds.per_sample(weight)))
-            pooled_weights.append(clouds.per_sample(interpolation_column_weights(idx, weight, xyz.shape[1])))
+            neighbours.append(three_nn_weights(points, xyz))  # [U, N, k] (the question cannot change them)
             aligned.append(align(text, mask, clouds.per_sample(proj(feat))))  # alignment per scale, [B, S_l, D]
-        B = len(questions)
         if self.gafm3d is not None:
             # GAFM's pool of each level interpolated to every point, taken at the level's own points.
-            pooled = [torch.bmm(c[:, None, :].to(a.dtype), a)[:, 0] for c, a in zip(pooled_weights, aligned)]
-            weights = self.gafm3d.gate.from_pooled(pooled)
-            level_weights = weights
+            pooled = []
+            for (idx, w), a in zip(neighbours, aligned):
+                columns = clouds.per_sample(interpolation_column_weights(idx, w, a.shape[1]))  # [B, S_l]
+                pooled.append(torch.bmm(columns[:, None].to(a.dtype), a)[:, 0])
+            weights = level_weights = self.gafm3d.gate.from_pooled(pooled)
         else:  # the last level alone
-            weights = None
-            level_weights = torch.zeros(B, len(aligned), device=device, dtype=aligned[0].dtype)
-            level_weights[:, -1] = 1.0
+            weights, level_weights = None, aligned[-1].new_ones(len(questions), 1)
+            neighbours, aligned = neighbours[-1:], aligned[-1:]
+        neighbours = [(clouds.per_sample(idx), clouds.per_sample(w)) for idx, w in neighbours]
         # LN(point projection + fused levels), the per-cloud projection added inside the same lookup
         fused = multi_level_interpolate(neighbours, aligned, level_weights,
                                         base=self.point_proj3d(pn["point_features"]), base_index=clouds.inverse)

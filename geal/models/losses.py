@@ -62,11 +62,14 @@ def consistency_loss(a: Tensor, b: Tensor, mask: Tensor | None = None) -> Tensor
     Args:
         a, b: Tensor  # same shape [..., C, H, W] or any
         mask: optional Tensor broadcastable to a (1 where the positions count).
+
+    Returns:
+        scalar; 0 (not NaN) when no position counts: empty inputs, or a mask of zeros.
     """
     if a.shape != b.shape:
         raise ValueError(f"consistency_loss needs equal shapes, got {tuple(a.shape)} and {tuple(b.shape)}")
     sq = (a - b) ** 2
     if mask is None:
-        return sq.mean()
+        return sq.sum() / max(sq.numel(), 1)
     m = mask.to(sq.dtype).expand_as(sq)
     return (sq * m).sum() / m.sum().clamp_min(1.0)

@@ -47,6 +47,9 @@ def test_consistency_loss_and_mask():
     b2 = b.clone()
     b2[..., 1:, :] = 10.0
     assert float(consistency_loss(a, b2, mask)) == 1.0
+    # nothing to compare (no covered pixel in CAM): 0, not NaN, with or without a mask
+    assert float(consistency_loss(torch.empty(0, 4), torch.empty(0, 4))) == 0.0
+    assert float(consistency_loss(a, b2, torch.zeros_like(mask))) == 0.0
 
 
 def test_shape_mismatch_is_an_error():

@@ -77,6 +77,9 @@ def test_neighbour_sigma_cache_returns_what_it_would_compute(monkeypatch):
     moved[0, 0, 0] += 1e-6  # one coordinate differs: a different cloud, computed afresh
     render.neighbour_sigma(moved)
     assert computed == [2, 1, 1, 1]
+    twice = clouds[:1] * 0.9  # a new cloud held twice by one batch is computed once
+    both = render.neighbour_sigma(torch.cat([twice, twice]))
+    assert computed == [2, 1, 1, 1, 1] and torch.equal(both[0], both[1])
 
 
 def test_camera_rig():
