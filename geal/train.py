@@ -5,7 +5,7 @@ Stage 1 trains the 2D branch on the depth renders of each cloud against the rend
 freezes the 2D branch except the CAM up-sampler, and trains the 3D branch with
 ``affordance loss + consistency_weight x CAM consistency``. Both stages use Adam with a StepLR
 schedule and select the model on the validation split (never test): ``best.pt`` holds the epoch of
-highest validation aIoU, ``last.pt`` the latest state.
+highest validation AUC (``SELECTION_METRIC``), ``last.pt`` the latest state.
 
 Reproducibility and resume: the data order of epoch e is a pure function of (seed, epoch) (a
 DistributedSampler, shared by one or many processes), and the python/numpy/torch RNGs are re-seeded
@@ -329,6 +329,26 @@ class StageRunner:
             # the 2D decoder: stage 2 needs the 2D features, not the 2D scores.
             self.branches = ("3d", "cam") if self.use_cam else ("3d",)
 
+    def prefill_text(self, dataset, indices) -> None:
+        """Encode, in one go, every text the frozen text encoder will meet on these samples.
+
+        The frozen encoder caches each string's features, computed in fixed-shape batches of 16
+        strings of one token length (geal.models.text). Called per step, 4 clouds x 12 view prompts
+        split over a dozen token lengths, so most of each batch is filler; called once per epoch on
+        all its samples, the batches are full. The features are the same bits either way, so this
+        changes speed only.
+        """
+        encoder = self.core.text_encoder
+        if encoder.finetune or not hasattr(dataset, "question_of") or not hasattr(dataset, "entries") or not indices:
+            return
+        questions = [dataset.question_of(i) for i in indices]
+        if "2d" in self.branches:
+            classes = [dataset.entries[i][1] for i in indices]
+            texts = self.core.view_prompts(questions, classes)
+        else:
+            texts = questions
+        encoder.encode_hidden(list(dict.fromkeys(texts)))  # fills the cache
+
     def backbone_features(self, points: torch.Tensor):
         """Frozen 2D-backbone features of a batch, from the on-disk cache when enabled."""
         if "2d" not in self.branches and "cam" not in self.branches:
@@ -491,6 +511,7 @@ def validate(runner: StageRunner, dataset, batch_size: int, max_samples: int, de
     was_training = model.training
     model.eval()
     count = len(dataset) if max_samples <= 0 else min(max_samples, len(dataset))
+    runner.prefill_text(dataset, list(range(count)))
     preds, gts, classes, affordances, losses = [], [], [], [], []
     try:
         with torch.no_grad():
@@ -698,6 +719,7 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
             if stage_cfg.max_steps_per_epoch:
                 batches = batches[:stage_cfg.max_steps_per_epoch]
             first = start_step if epoch == start_epoch else 0
+            runner.prefill_text(train_set, [i for batch in batches[first:] for i in batch])
             if first and state is not None:
                 set_rng_state(state["rng"])  # mid-epoch resume: the RNGs continue where they stopped
             else:

@@ -10,7 +10,7 @@ Train one stage of GEAL.
            affordance loss + consistency_weight x CAM consistency.
 
 Each stage writes OUT/stage<N>/: last.pt (every epoch, atomically), best.pt (highest validation
-aIoU; the validation split, never test), epochs.csv, steps.csv, tensorboard/ and config.yaml.
+AUC; the validation split, never test), epochs.csv, steps.csv, tensorboard/ and config.yaml.
 Without --data, geal-synth is generated into OUT/geal-synth.
 
 Distributed: torchrun --nproc_per_node=K -m geal.cli train ... runs DistributedDataParallel
@@ -57,7 +57,7 @@ def run(args) -> int:
     import dataclasses
 
     from geal import config as config_module
-    from geal.train import train_stage
+    from geal.train import SELECTION_METRIC, train_stage
 
     run_config = config_module.load(args.config)
     if args.epochs is not None:
@@ -85,6 +85,7 @@ def run(args) -> int:
 
     if int(os.environ.get("RANK", "0")) == 0:
         best = "—" if result.best_metric is None else f"{100 * result.best_metric:.1f}%"
-        print(f"stage {args.stage} done: {result.epochs_done} epochs; best validation aIoU {best} "
+        metric = {"auc": "AUC", "aiou": "aIoU"}.get(SELECTION_METRIC, SELECTION_METRIC)
+        print(f"stage {args.stage} done: {result.epochs_done} epochs; best validation {metric} {best} "
               f"(epoch {result.best_epoch}) -> {result.best_path}; last -> {result.last_path}")
     return 0

@@ -51,16 +51,23 @@ class AffordanceDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.entries)
 
+    def question_of(self, index: int) -> str:
+        """The question sample `index` asks in the current epoch, without loading its cloud."""
+        if not 0 <= index < len(self.entries):
+            raise IndexError(f"index {index} out of range for a dataset of {len(self.entries)} samples")
+        _, object_class, affordance, _ = self.entries[index]
+        rng = np.random.default_rng([self.seed, self.epoch, index]) if self.training else None
+        return self.questions.pick(object_class, affordance, self.training, rng)
+
     def __getitem__(self, index: int) -> dict:
         if not 0 <= index < len(self.entries):
             raise IndexError(f"index {index} out of range for a dataset of {len(self.entries)} samples")
         shape_id, object_class, affordance, mask = self.entries[index]
-        rng = np.random.default_rng([self.seed, self.epoch, index]) if self.training else None
         return {
             # copies: a caller editing a sample in place must not change the dataset
             "points": torch.from_numpy(self.clouds[shape_id].copy()),
             "mask": torch.from_numpy(mask.copy()),
-            "question": self.questions.pick(object_class, affordance, self.training, rng),
+            "question": self.question_of(index),
             "object_class": object_class,
             "affordance": affordance,
             "shape_id": shape_id,

@@ -47,12 +47,18 @@ class TextEncoder(nn.Module):
 
     When `finetune` is False the transformer is frozen, kept in eval mode, and its token features
     are cached per string (prompts repeat across epochs and views), so only the projection trains.
-    The frozen transformer then runs on one string at a time: a string's features are a function of
-    that string alone, bit for bit, never of the strings it happened to be batched with (batched
-    matrix products of another shape round differently, by about 1e-6). So a run that resumes in a
-    fresh process, whose cache fills in another order, computes exactly what an uninterrupted run
-    computed.
-    """
+    A string's cached features must be a function of that string alone, bit for bit, never of the
+    strings it happened to share a call with: a run that resumes in a fresh process fills its cache
+    in another order and must compute exactly what an uninterrupted run computed. Neither padding
+    (a string padded to another length rounds differently, by about 1e-6) nor the batch size (the
+    matrix products of 2 and of 3 strings of 12 tokens round a row differently) may vary. So the
+    frozen transformer always runs on batches of `BATCH_ROWS` strings of one token length, with no
+    padding tokens; a batch with fewer strings is filled with copies of its first one. For a fixed
+    shape each row's result does not depend on the other rows (tests/geal/test_models_text.py
+    checks it on the machine at hand), and a batch of 16 costs a third of 16 single-string calls.
+        """
+
+    BATCH_ROWS = 16  # strings per frozen-transformer call: fixed, so a string's bits never vary
 
     def __init__(self, name: str = "minilm", out_dim: int = 512, max_tokens: int = 40,
                  finetune: bool = True, cache_size: int = 50000):
@@ -94,11 +100,33 @@ class TextEncoder(nn.Module):
         return hidden, tok["attention_mask"].bool()
 
     def string_features(self, text: str) -> Tensor:
-        """The frozen transformer's features of one string's valid tokens, [L, H] on the CPU, computed
-        on that string alone (no padding, no neighbours)."""
+        """The frozen transformer's features of one string's valid tokens, [L, H] on the CPU (the
+        rule of the class docstring: a batch of BATCH_ROWS copies, no padding)."""
+        return self.unpadded_features([text])[text]
+
+    def unpadded_features(self, texts: Sequence[str]) -> dict:
+        """Valid-token features of many strings, computed BATCH_ROWS strings of one token length at
+        a time, so that no string is padded and every call has the same shape per length.
+
+        Returns:
+            {text: valid-token features [L, H] on the CPU}
+        """
+        rows = self.BATCH_ROWS
+        by_length: "OrderedDict[int, list[str]]" = OrderedDict()
+        for t in dict.fromkeys(texts):
+            ids = self.tokenizer(t, truncation=True, max_length=self.max_tokens)["input_ids"]
+            by_length.setdefault(len(ids), []).append(t)
+        out = {}
         with torch.no_grad():
-            hidden, mask = self._run_transformer([text])
-        return hidden[0, : int(mask[0].sum())].detach().cpu()
+            for group in by_length.values():
+                for start in range(0, len(group), rows):
+                    batch = group[start:start + rows]
+                    hidden, mask = self._run_transformer(batch + [batch[0]] * (rows - len(batch)))
+                    if not bool(mask.all()):  # pragma: no cover - one length per batch
+                        raise RuntimeError("a text batch of one token length was padded")
+                    for t, row in zip(batch, hidden.detach().cpu()):
+                        out[t] = row.clone()
+        return out
 
     def encode_hidden(self, texts: Sequence[str]) -> tuple[Tensor, Tensor]:
         """Transformer token features padded to max_tokens.
@@ -116,11 +144,10 @@ class TextEncoder(nn.Module):
                 hidden = torch.cat([hidden, hidden.new_zeros(hidden.shape[0], T - L, hidden.shape[2])], dim=1)
                 mask = torch.cat([mask, mask.new_zeros(mask.shape[0], T - L)], dim=1)
             return hidden, mask
-        # Frozen transformer: cache each string's valid-token features, computed one string at a
-        # time so that they do not depend on which strings share a call (see the class docstring).
+        # Frozen transformer: cache each string's valid-token features, computed by the fixed-shape
+        # rule of the class docstring so that they do not depend on which strings share a call.
         missing = list(OrderedDict.fromkeys(t for t in texts if t not in self._cache))
-        for t in missing:
-            self._cache[t] = self.string_features(t)
+        self._cache.update(self.unpadded_features(missing))
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         device = next(self.transformer.parameters()).device

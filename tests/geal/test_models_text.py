@@ -84,3 +84,23 @@ def test_frozen_features_do_not_depend_on_the_batch_they_were_first_computed_in(
     hidden, mask = frozen._run_transformer(neighbours)
     n = int(mask[2].sum())
     assert not torch.equal(hidden[2, :n], alone[0, :n])
+
+
+def test_frozen_features_do_not_depend_on_neighbours_position_or_count(frozen):
+    # The frozen cache fills in fixed-shape batches of strings of one token length: a string's rows
+    # must be the same bits whoever its neighbours are, wherever it sits, and however many strings
+    # of its length came along (a resumed run fills its cache with other sets than the first run).
+    from geal.models.geal import PROMPT_2D
+    from geal.render import VIEW_NAMES
+    questions = ["Where would you grasp this mug?", "Where can I sit?", "Which part of the knife cuts bread?",
+                 "Grasp the mug.", "Where is the handle?", "Which part can be pressed?"]
+    texts = questions + [PROMPT_2D.format(object="mug", view=view, question=q)
+                         for q in questions[:3] for view in VIEW_NAMES]
+    lengths = [len(frozen.tokenizer(t)["input_ids"]) for t in texts]
+    assert max(lengths.count(n) for n in set(lengths)) > TextEncoder.BATCH_ROWS // 4
+    alone = {t: frozen.string_features(t) for t in texts}
+    for subset in (texts, texts[::-1], texts[1::2], texts[::3] + texts[1::3]):
+        batched = frozen.unpadded_features(subset)
+        assert set(batched) == set(subset)
+        for t in subset:
+            assert torch.equal(batched[t], alone[t]), t
