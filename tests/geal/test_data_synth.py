@@ -159,3 +159,16 @@ def test_cli_synth_and_info(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     assert main(["data", "info", str(tmp_path / "nothing")]) == 2
     assert "dataset folder not found" in capsys.readouterr().err
+
+
+def test_trained_part_analogues_of_held_out_pairs():
+    from geal.data.synth import trained_part_analogues
+    # mug/grasp is the handle; knife and bag train "grasp" on a handle, scissors/grasp is held out too
+    assert trained_part_analogues("mug", "grasp") == ["bag", "knife"]
+    assert trained_part_analogues("mug", "grasp", held_out=set()) == ["bag", "knife", "scissors"]
+    assert trained_part_analogues("hat", "grasp") == []  # the brim: no trained "grasp" is a brim
+    assert trained_part_analogues("keyboard", "press") == ["laptop"]
+    assert trained_part_analogues("chair", "support") == []  # the backrest; the table's top is trained
+    assert "mug" not in trained_part_analogues("bowl", "contain")  # mug/contain is held out
+    with pytest.raises(KeyError, match="not a geal-synth pair"):
+        trained_part_analogues("mug", "cut")

@@ -4,6 +4,7 @@
 """
 from geal.data.synth.generate import (SYNTH_CLASSES, generate, make_object, object_split,
                                       synth_pairs)
-from geal.data.synth.labels import AFFORDANCE_PARTS
+from geal.data.synth.labels import AFFORDANCE_PARTS, trained_part_analogues
 
-__all__ = ["generate", "make_object", "object_split", "synth_pairs", "SYNTH_CLASSES", "AFFORDANCE_PARTS"]
+__all__ = ["generate", "make_object", "object_split", "synth_pairs", "SYNTH_CLASSES", "AFFORDANCE_PARTS",
+           "trained_part_analogues"]

@@ -85,3 +85,34 @@ def soft_scores(points, normals, part_names, point_part, parts, sigma_fraction=S
     scores[on_parts] = 1.0
     scores[scores < ZERO_BELOW] = 0.0
     return scores
+
+
+def trained_part_analogues(object_class: str, affordance: str, held_out=None) -> list:
+    """The classes that teach a held-out pair's part: those whose *trained* pair of the same
+    affordance is carried by a part of the same name (mug/grasp "handle" <- knife/grasp "handle").
+
+    A part of one name plays one role in every class (a handle, a rim, an interior), and is often
+    built from the same primitive (the mug's and the bag's handles are both torus arcs), so a
+    held-out pair with an analogue can be learned from shape plus the affordance word. One without
+    cannot, whatever the model: hat/grasp is the brim, while every trained "grasp" is a handle, a
+    neck or a spout; chair/support is the backrest, while the only trained "support" is a table top.
+    The unseen split mixes both kinds, and a mean over it hides which is which.
+
+    Args:
+        object_class, affordance: a pair of AFFORDANCE_PARTS.
+        held_out: the pairs removed from training (default: LASO_UNSEEN_PAIRS).
+
+    Returns:
+        sorted class names (empty when the pair has no analogue).
+
+    Raises:
+        KeyError: the pair is not a geal-synth pair.
+    """
+    if held_out is None:
+        from geal.data.constants import LASO_UNSEEN_PAIRS as held_out
+    if affordance not in AFFORDANCE_PARTS.get(object_class, {}):
+        raise KeyError(f"({object_class!r}, {affordance!r}) is not a geal-synth pair")
+    parts = set(AFFORDANCE_PARTS[object_class][affordance])
+    return sorted(other for other, table in AFFORDANCE_PARTS.items()
+                  if other != object_class and (other, affordance) not in held_out
+                  and parts & set(table.get(affordance, ())))

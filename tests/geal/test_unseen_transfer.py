@@ -1,0 +1,51 @@
+"""benchmarks/unseen_transfer.py: the unseen split scored apart for pairs whose part training
+teaches (an analogue) and pairs it cannot (issue 10), for GEAL checkpoints and every baseline."""
+import importlib.util
+import json
+import os
+
+import pytest
+
+from tiny_checkpoint import write_tiny_checkpoint
+
+SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "benchmarks", "unseen_transfer.py")
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("unseen_transfer", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_unseen_split_by_part_analogue(tmp_path):
+    from geal.data.synth import generate
+
+    script = _load()
+    data = generate(str(tmp_path / "synth"), num_objects=57, seed=0, fmt="laso", progress=False)
+    checkpoints = []
+    for s in (0, 1):
+        os.makedirs(tmp_path / f"seed{s}" / "stage2")
+        checkpoints.append(write_tiny_checkpoint(tmp_path / f"seed{s}" / "stage2" / "best.pt", seed=s))
+    out = tmp_path / "out"
+    assert script.main(["--data", str(data), "--checkpoints", *map(str, checkpoints), "--name", "t",
+                        "--out", str(out)]) == 0
+    report = json.loads((out / "unseen_transfer_t.json").read_text())
+    assert (out / "unseen_transfer_t.png").stat().st_size > 0
+    assert "| GEAL | with analogue |" in (out / "unseen_transfer_t.md").read_text()
+    assert report["analogues"]["mug/grasp"] == ["bag", "knife"] and report["analogues"]["hat/grasp"] == []
+    assert list(report["predictors"]) == ["GEAL", "random", "height", "class_height_prior", "height_profile_prior"]
+    for name, entry in report["predictors"].items():
+        counts = [entry["kinds"][kind]["auc"]["count"] for kind in script.KINDS]
+        per_pair = sum(p["samples"] for p in entry["pairs"].values())
+        seeds = 2 if name == "GEAL" else 1
+        assert per_pair == seeds * report["samples"]  # GEAL pools both seeds' samples
+        assert 0 < sum(counts) <= per_pair and all(c > 0 for c in counts)
+    geal = report["predictors"]["GEAL"]
+    assert len(geal["per_seed"]) == 2 and geal["seed_ci"]["with analogue"]["count"] == 2
+    # two different initialisations give different means, so the seed interval has a width
+    low, high = geal["seed_ci"]["with analogue"]["low"], geal["seed_ci"]["with analogue"]["high"]
+    assert low < high
