@@ -105,11 +105,11 @@ class RasterizeFunction : public torch::autograd::Function<RasterizeFunction> {
     static auto op = c10::Dispatcher::singleton()
                          .findSchemaOrThrow("geal_splat::rasterize_to_pixels_backward", "")
                          .typed<decltype(rasterize_to_pixels_backward)>();
-    auto [v_means2d, v_conics, v_colors, v_opacities, v_depths, v_backgrounds] =
+    auto [v_means2d, v_conics, v_colors, v_opacities, v_depths, v_backgrounds, v_means2d_abs] =
         op.call(means2d, s[1], colors, s[3], depths, backgrounds, s[6], s[7], width, height,
                 ctx->saved_data["tile_size"].toInt(), ctx->saved_data["expected_depth"].toBool(),
                 or_zeros(grads[0], {I, height, width, D}, opts), or_zeros(grads[1], {I, height, width, 1}, opts),
-                maybe(s[8]), maybe(s[9]), maybe(s[10]));
+                maybe(s[8]), maybe(s[9]), maybe(s[10]), false);
     return {v_means2d,
             v_conics,
             colors ? v_colors : at::Tensor(),

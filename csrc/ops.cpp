@@ -34,9 +34,9 @@ TORCH_LIBRARY(geal_splat, m) {
       "rasterize_to_pixels_backward(Tensor means2d, Tensor conics, Tensor? colors, Tensor opacities, "
       "Tensor? depths, Tensor? backgrounds, Tensor tile_offsets, Tensor flat_ids, int width, int height, "
       "int tile_size, bool expected_depth, Tensor v_render_colors, Tensor v_render_alphas, Tensor? hit_starts, "
-      "Tensor? hit_pixels, Tensor? hit_values) "
+      "Tensor? hit_pixels, Tensor? hit_values, bool absgrad=False) "
       "-> (Tensor v_means2d, Tensor v_conics, Tensor v_colors, Tensor v_opacities, Tensor v_depths, "
-      "Tensor v_backgrounds)");
+      "Tensor v_backgrounds, Tensor v_means2d_abs)");
 }
 
 namespace geal_splat {

@@ -181,13 +181,13 @@ RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor
   return {out_colors, out_alphas, topk_ids, topk_weights, hit_starts, hit_pixels, hit_values};
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels_backward(
+RasterizeBackwardOutputs rasterize_to_pixels_backward(
     const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
     const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
     const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
     bool expected_depth, const at::Tensor& v_render_colors, const at::Tensor& v_render_alphas,
     const c10::optional<at::Tensor>& hit_starts, const c10::optional<at::Tensor>& hit_pixels,
-    const c10::optional<at::Tensor>& hit_values) {
+    const c10::optional<at::Tensor>& hit_values, bool absgrad) {
   const Checked c = check_raster_inputs(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
                                         width, height, tile_size, false);
   // The forward's hit log, when it kept one (hit_starts has M + 1 values); otherwise a replay.
@@ -218,6 +218,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
   at::Tensor v_opac = at::zeros({c.Jo, c.N}, opts);
   at::Tensor v_depths = c.depths.defined() ? at::zeros({c.I, c.N}, opts) : at::zeros({0}, opts);
   at::Tensor v_bg = c.backgrounds.defined() ? at::zeros({c.I, c.D}, opts) : at::zeros({0}, opts);
+  at::Tensor v_means2d_abs = absgrad ? at::zeros({c.I, c.N, 2}, opts) : at::zeros({0}, opts);
   AT_DISPATCH_FLOATING_TYPES(dtype, "rasterize_to_pixels_backward", [&] {
     const auto a = make_args<scalar_t>(c, width, height, tile_size, expected_depth);
     cpu::RasterGrads<scalar_t> g;
@@ -227,6 +228,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
     g.v_opacities = v_opac.data_ptr<scalar_t>();
     g.v_depths = c.depths.defined() ? v_depths.data_ptr<scalar_t>() : nullptr;
     g.v_backgrounds = c.backgrounds.defined() ? v_bg.data_ptr<scalar_t>() : nullptr;
+    g.v_means2d_abs = absgrad ? v_means2d_abs.data_ptr<scalar_t>() : nullptr;
     cpu::HitLogView<scalar_t> log;
     if (has_log) {
       const int64_t H = log_pixels.size(0);
@@ -239,7 +241,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tenso
                                                                    has_log ? &log : nullptr);
     TORCH_CHECK(log_fits, kForeignLog);
   });
-  return {v_means2d, v_conics, v_colors, v_opac, v_depths, v_bg};
+  return {v_means2d, v_conics, v_colors, v_opac, v_depths, v_bg, v_means2d_abs};
 }
 
 TORCH_LIBRARY_IMPL(geal_splat, CPU, m) {

@@ -36,13 +36,17 @@ RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor
 // Backward for cotangents v_render_colors [I, H, W, D'] and v_render_alphas [I, H, W, 1], with the
 // forward's hit log when it kept one (checked against the tile lists), else by replaying the blend.
 // Returns v_means2d [I,N,2], v_conics [I,N,3], v_colors [Jc,N,D] ([0] without colors),
-// v_opacities [Jo,N], v_depths [I,N] ([0] without depths) and v_backgrounds [I,D] ([0] without).
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_to_pixels_backward(
+// v_opacities [Jo,N], v_depths [I,N] ([0] without depths), v_backgrounds [I,D] ([0] without) and,
+// with absgrad, v_means2d_abs [I,N,2]: per Gaussian and component the sum over its pixels of
+// |that pixel's term of v_means2d| (gsplat's absgrad; [0] without, and not computed).
+using RasterizeBackwardOutputs =
+    std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
+RasterizeBackwardOutputs rasterize_to_pixels_backward(
     const at::Tensor& means2d, const at::Tensor& conics, const c10::optional<at::Tensor>& colors,
     const at::Tensor& opacities, const c10::optional<at::Tensor>& depths, const c10::optional<at::Tensor>& backgrounds,
     const at::Tensor& tile_offsets, const at::Tensor& flat_ids, int64_t width, int64_t height, int64_t tile_size,
     bool expected_depth, const at::Tensor& v_render_colors, const at::Tensor& v_render_alphas,
     const c10::optional<at::Tensor>& hit_starts, const c10::optional<at::Tensor>& hit_pixels,
-    const c10::optional<at::Tensor>& hit_values);
+    const c10::optional<at::Tensor>& hit_values, bool absgrad);
 
 }  // namespace geal_splat

@@ -89,11 +89,47 @@ def _rasterize_fake(means2d, conics, colors, opacities, depths, backgrounds, til
 @torch.library.register_fake("geal_splat::rasterize_to_pixels_backward")
 def _rasterize_backward_fake(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width,
                              height, tile_size, expected_depth, v_render_colors, v_render_alphas, hit_starts,
-                             hit_pixels, hit_values):
+                             hit_pixels, hit_values, absgrad=False):
     def like(x):  # the kernel returns a fresh [0] tensor for each absent input
         return torch.empty_like(x) if x is not None else means2d.new_empty((0,))
 
-    return (like(means2d), like(conics), like(colors), like(opacities), like(depths), like(backgrounds))
+    return (like(means2d), like(conics), like(colors), like(opacities), like(depths), like(backgrounds),
+            like(means2d) if absgrad else means2d.new_empty((0,)))
+
+
+class _RasterizeAbsgrad(torch.autograd.Function):
+    """rasterize_to_pixels whose backward also asks the kernel for the absolute means2d gradient
+    (gsplat's ``absgrad``) and hands it, [I, N, 2], to ``on_absgrad`` (by default: sets
+    ``means2d.absgrad``, as gsplat's rasterize_to_pixels does). Only ``absgrad=True`` takes this
+    path; the ordinary one stays the op's C++ autograd."""
+
+    @staticmethod
+    def forward(ctx, means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height,
+                tile_size, topk, expected_depth, on_absgrad):
+        out = _ops.rasterize_to_pixels(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
+                                       width, height, tile_size, topk, expected_depth, True)
+        ctx.save_for_backward(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids)
+        ctx.log = out[4:]
+        ctx.args = (width, height, tile_size, expected_depth)
+        ctx.on_absgrad = on_absgrad
+        ctx.mark_non_differentiable(out[2], out[3])
+        return out[0], out[1], out[2], out[3]
+
+    @staticmethod
+    def backward(ctx, v_render, v_alphas, _ids, _weights):
+        means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids = ctx.saved_tensors
+        width, height, tile_size, expected_depth = ctx.args
+        I = means2d.shape[0]
+        if v_render is None:
+            v_render = means2d.new_zeros((I, height, width, _render_channels(colors, depths)))
+        if v_alphas is None:
+            v_alphas = means2d.new_zeros((I, height, width, 1))
+        v_m2d, v_con, v_col, v_opa, v_dep, v_bg, v_abs = _ops.rasterize_to_pixels_backward(
+            means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids, width, height, tile_size,
+            expected_depth, v_render.contiguous(), v_alphas.contiguous(), *ctx.log, True)
+        ctx.on_absgrad(v_abs)
+        return (v_m2d, v_con, v_col if colors is not None else None, v_opa, v_dep if depths is not None else None,
+                v_bg if backgrounds is not None else None) + (None,) * 8
 
 
 # ----------------------------------------------------------------------------------------------
@@ -175,6 +211,8 @@ def rasterize_to_pixels(
     topk: int = 0,
     depths: Optional[Tensor] = None,  # [I, N]
     expected_depth: bool = False,
+    absgrad: bool = False,
+    on_absgrad=None,
 ) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
     """Front-to-back compositing of any number of channels (and a depth channel); differentiable
     except the top-K outputs.
@@ -191,6 +229,11 @@ def rasterize_to_pixels(
         depths: per-image camera depths; when given, the render gets one more channel, Σ zᵢαᵢTᵢ
             (background 0), divided by max(alpha, 1e-10) when ``expected_depth``. Differentiable.
         expected_depth: see ``depths``.
+        absgrad: gsplat's absgrad: the backward also computes, per Gaussian and image, the sum over
+            the pixels it touches of |that pixel's term of the means2d gradient| per component,
+            [I, N, 2], and sets it as ``means2d.absgrad`` (or passes it to ``on_absgrad``). No effect
+            when no backward runs through ``means2d``.
+        on_absgrad: optional callable taking that [I, N, 2] tensor instead of the attribute.
 
     Returns:
         render_colors [I, H, W, D(+1)], render_alphas [I, H, W, 1], topk_ids int32 [I, H, W, K]
@@ -199,6 +242,13 @@ def rasterize_to_pixels(
     # The hit log only pays off when a backward will read it.
     keep_hits = torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (means2d, conics, colors, opacities, depths, backgrounds))
+    if absgrad and keep_hits and means2d.requires_grad:
+        if on_absgrad is None:
+            def on_absgrad(v_abs, target=means2d):
+                target.absgrad = v_abs
+        return _RasterizeAbsgrad.apply(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
+                                       int(width), int(height), int(tile_size), int(topk), bool(expected_depth),
+                                       on_absgrad)
     out = _ops.rasterize_to_pixels(means2d, conics, colors, opacities, depths, backgrounds, tile_offsets, flat_ids,
                                    int(width), int(height), int(tile_size), int(topk), bool(expected_depth), keep_hits)
     return out[:4]

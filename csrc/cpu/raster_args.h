@@ -74,6 +74,9 @@ struct RasterGrads {
   T* v_opacities = nullptr;    // [Jo, N]
   T* v_depths = nullptr;       // [I, N]; unused without a depth channel
   T* v_backgrounds = nullptr;  // [I, D] or nullptr (no gradient wanted / no backgrounds)
+  // [I, N, 2] or nullptr (not asked): gsplat's absgrad, per Gaussian the sum over the pixels it
+  // touches of |that pixel's term of v_means2d|, per component (AbsGS densification reads it).
+  T* v_means2d_abs = nullptr;
 };
 
 // Expected depth divides by max(alpha, this), as gsplat does.

@@ -12,6 +12,10 @@
 //  - buffered (too few groups to share out over the threads): every (image, tile) item writes its
 //    own rows of per-intersection buffers, summed per Gaussian in entry order afterwards. A Gaussian
 //    has at most one entry per tile, so both ways add the per-tile terms in tile order.
+// The absolute means2d gradient (gsplat's absgrad, RasterGrads::v_means2d_abs) is summed next to
+// the means2d gradient, per hit |term| instead of term, and goes the same ways in the same order.
+// Only a backward that asks for it runs the geometry loop that computes it (hit_geometry_grad's
+// kAbs); the other instantiation is the loop without it.
 #pragma once
 
 #include <algorithm>
@@ -38,6 +42,7 @@ template <typename T>
 struct TileGaussianGrad {
   double vmx, vmy, vqa, vqb, vqc, vo, vz;
   const T* vcol;  // [D]
+  double vamx = 0, vamy = 0;  // sums of |per-pixel terms| of vmx, vmy (when absgrad is asked)
 };
 
 // Adds tile terms straight into the outputs (the caller runs each output row's tiles in order).
@@ -49,6 +54,10 @@ struct DirectSink {
     const int64_t in = image * a.N + n;
     out.v_means2d[in * 2 + 0] += T(v.vmx);
     out.v_means2d[in * 2 + 1] += T(v.vmy);
+    if (out.v_means2d_abs) {
+      out.v_means2d_abs[in * 2 + 0] += T(v.vamx);
+      out.v_means2d_abs[in * 2 + 1] += T(v.vamy);
+    }
     out.v_conics[in * 3 + 0] += T(v.vqa);
     out.v_conics[in * 3 + 1] += T(v.vqb);
     out.v_conics[in * 3 + 2] += T(v.vqc);
@@ -70,12 +79,13 @@ struct DirectSink {
 // Per-intersection buffers (row e = entry e of flat_ids; every row is written exactly once).
 template <typename T>
 struct EntryBuffers {
-  std::unique_ptr<T[]> means2d, conics, colors, opacities, depths, bg_tiles;
-  // Buffers of absent inputs stay null (the sinks test for that).
-  EntryBuffers(const RasterArgs<T>& a, bool backgrounds)
+  std::unique_ptr<T[]> means2d, conics, colors, opacities, depths, bg_tiles, means2d_abs;
+  // Buffers of absent inputs (and of absgrad when not asked) stay null (the sinks test for that).
+  EntryBuffers(const RasterArgs<T>& a, bool backgrounds, bool absgrad)
       : means2d(new T[a.M * 2]), conics(new T[a.M * 3]), colors(a.D > 0 ? new T[a.M * a.D] : nullptr),
         opacities(new T[a.M]), depths(a.has_depth() ? new T[a.M] : nullptr),
-        bg_tiles(backgrounds && a.D > 0 ? new T[a.I * a.tiles() * a.D] : nullptr) {}
+        bg_tiles(backgrounds && a.D > 0 ? new T[a.I * a.tiles() * a.D] : nullptr),
+        means2d_abs(absgrad ? new T[a.M * 2] : nullptr) {}
 };
 
 template <typename T>
@@ -85,6 +95,10 @@ struct BufferSink {
   void gaussian(int64_t /*image*/, int64_t e, int64_t /*n*/, const TileGaussianGrad<T>& v) const {
     buf.means2d[e * 2 + 0] = T(v.vmx);
     buf.means2d[e * 2 + 1] = T(v.vmy);
+    if (buf.means2d_abs) {
+      buf.means2d_abs[e * 2 + 0] = T(v.vamx);
+      buf.means2d_abs[e * 2 + 1] = T(v.vamy);
+    }
     buf.conics[e * 3 + 0] = T(v.vqa);
     buf.conics[e * 3 + 1] = T(v.vqb);
     buf.conics[e * 3 + 2] = T(v.vqc);
@@ -128,6 +142,7 @@ struct BackwardScratch {
 // The geometric part of one Gaussian's tile gradient, summed over its hits.
 struct GeometryGrad {
   double vmx, vmy, vqa, vqb, vqc, vo;
+  double vamx = 0, vamy = 0;  // with kAbs: the sums of |per-hit terms| of vmx, vmy
 };
 
 // Walks one Gaussian's hits (padded to a multiple of kGeomLanes; see kPadPixel) in vectors: the
@@ -137,7 +152,8 @@ struct GeometryGrad {
 // suffix sum (the terms of the Gaussians behind it), the suffix update, and sigma's chain to the
 // mean, conic and opacity. Every hit of one Gaussian is a different pixel, so a vector's gather and
 // scatter of suffix never collide (the padding lanes share one slot, but write back its 0).
-template <typename T, int TS, typename ChannelTerm>
+// kAbs also sums |each hit's term| of the mean's gradient (gsplat's absgrad; padding hits add 0).
+template <typename T, int TS, bool kAbs = false, typename ChannelTerm>
 inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, T opk, T mx, T my, T qa, T qb, T qc,
                                       int64_t x0, int64_t y0, double* suffix, ChannelTerm&& channel_term) {
   constexpr int G = kGeomLanes<T>, GD = kGeomDoubleLanes<T>;
@@ -153,6 +169,7 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
   const VD zero = LD::broadcast(0.0);
   const VT alpha_max = LT::broadcast(T(kAlphaMax));
   VD vo = zero, vmx = zero, vmy = zero, vqa = zero, vqb = zero, vqc = zero;
+  [[maybe_unused]] VD vamx = zero, vamy = zero;
   for (int64_t h = 0; h < padded; h += G) {
     const VT gt = LT::load(hits.gauss + h), tt = LT::load(hits.trans + h);
     const VT raw = opk * gt;
@@ -174,8 +191,16 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
       vo += live ? v_a * gd : zero;
       const VD dx = mxk - widen<T, c>(pxt);
       const VD dy = myk - widen<T, c>(pyt);
-      vmx += v_sigma * (qak * dx + qbk * dy);
-      vmy += v_sigma * (qbk * dx + qck * dy);
+      if constexpr (kAbs) {
+        const VD gx = v_sigma * (qak * dx + qbk * dy), gy = v_sigma * (qbk * dx + qck * dy);
+        vmx += gx;
+        vmy += gy;
+        vamx += gx < zero ? -gx : gx;
+        vamy += gy < zero ? -gy : gy;
+      } else {
+        vmx += v_sigma * (qak * dx + qbk * dy);
+        vmy += v_sigma * (qbk * dx + qck * dy);
+      }
       vqa += v_sigma * dx * dx;  // times 0.5 below
       vqb += v_sigma * dx * dy;
       vqc += v_sigma * dy * dy;  // times 0.5 below
@@ -183,8 +208,14 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
     chunk.template operator()<0>();
     if constexpr (G / GD == 2) chunk.template operator()<1>();
   }
-  return {horizontal_sum<double, GD>(vmx), horizontal_sum<double, GD>(vmy), 0.5 * horizontal_sum<double, GD>(vqa),
-          horizontal_sum<double, GD>(vqb), 0.5 * horizontal_sum<double, GD>(vqc), horizontal_sum<double, GD>(vo)};
+  GeometryGrad out{horizontal_sum<double, GD>(vmx), horizontal_sum<double, GD>(vmy),
+                   0.5 * horizontal_sum<double, GD>(vqa), horizontal_sum<double, GD>(vqb),
+                   0.5 * horizontal_sum<double, GD>(vqc), horizontal_sum<double, GD>(vo)};
+  if constexpr (kAbs) {
+    out.vamx = horizontal_sum<double, GD>(vamx);
+    out.vamy = horizontal_sum<double, GD>(vamy);
+  }
+  return out;
 }
 
 // dL/dw_i = g_p . c_i (+ g_depth_p z_i) for a compile-time channel count kD (RGB, depth, ...), in
@@ -229,10 +260,11 @@ struct SmallChannelTerm {
   }
 };
 
-// The backward of one (image, tile) item; hands every Gaussian's gradient to the sink.
+// The backward of one (image, tile) item; hands every Gaussian's gradient to the sink (with the
+// absolute means2d sums when `absgrad`).
 template <typename T, int TS, int kD, typename Sink>
 void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const HitLogView<T>* log, int64_t item,
-                   const T* v_out, const T* v_alpha, BackwardScratch<T, TS>& s, const Sink& sink) {
+                   const T* v_out, const T* v_alpha, BackwardScratch<T, TS>& s, const Sink& sink, bool absgrad) {
   const int64_t D = a.D, Dout = a.out_channels();
   const bool depth = a.has_depth();
   const auto [image, x0, y0, tw, th] = a.tile_rect(item);
@@ -361,11 +393,17 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     const HitArrays<T> hits = s.log.arrays().offset(h0);
     T vz = 0;
     GeometryGrad geo;
+    // The geometry loop with or without the absolute sums (one branch per Gaussian and tile).
+    auto geometry = [&](auto&& term) {
+      return absgrad ? hit_geometry_grad<T, TS, true>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k],
+                                                      x0, y0, s.suffix.data(), term)
+                     : hit_geometry_grad<T, TS, false>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k],
+                                                       x0, y0, s.suffix.data(), term);
+    };
     if constexpr (kD > 0) {
       // Channels and geometry in one pass of vectors over the hits.
       SmallChannelTerm<T, kD> term(hits.p, s.planar.data(), depth ? s.gdep.data() : nullptr, TS * TS + 1, ck, zk);
-      geo = hit_geometry_grad<T, TS>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
-                                     s.suffix.data(), term);
+      geo = geometry(term);
       term.total(s.vcol.data(), vz);
     } else {
       // Wide (run-time) channel counts: per hit, the channels in vectors (dL/dw_i = g . c_i and the
@@ -383,10 +421,10 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       }
       for (int64_t h = nh; h < padded; ++h) s.gc[h] = T(0);
       const T* gc = s.gc.data();
-      geo = hit_geometry_grad<T, TS>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
-                                     s.suffix.data(), [gc](int64_t h, auto) { return Lanes<T, kGeomLanes<T>>::load(gc + h); });
+      geo = geometry([gc](int64_t h, auto) { return Lanes<T, kGeomLanes<T>>::load(gc + h); });
     }
     v.vmx = geo.vmx; v.vmy = geo.vmy; v.vqa = geo.vqa; v.vqb = geo.vqb; v.vqc = geo.vqc; v.vo = geo.vo;
+    v.vamx = geo.vamx; v.vamy = geo.vamy;
     v.vz = double(vz);
     sink.gaussian(image, e0 + k, g.id[k], v);
   }
@@ -408,6 +446,10 @@ void reduce_entry_buffers(const RasterArgs<T>& a, const EntryBuffers<T>& buf, co
         const int64_t in = i * a.N + a.flat_ids[e];
         out.v_means2d[in * 2 + 0] += buf.means2d[e * 2 + 0];
         out.v_means2d[in * 2 + 1] += buf.means2d[e * 2 + 1];
+        if (out.v_means2d_abs) {
+          out.v_means2d_abs[in * 2 + 0] += buf.means2d_abs[e * 2 + 0];
+          out.v_means2d_abs[in * 2 + 1] += buf.means2d_abs[e * 2 + 1];
+        }
         for (int j = 0; j < 3; ++j) out.v_conics[in * 3 + j] += buf.conics[e * 3 + j];
         if (a.has_depth()) out.v_depths[in] += buf.depths[e];
       }
@@ -457,6 +499,7 @@ bool rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
   const int64_t tiles = a.tiles(), per_unit = images_per_unit(a), units = a.I / per_unit;
   const bool direct = threads <= 1 || units >= 4 * threads;
   std::atomic<bool> bad_log{false};
+  const bool absgrad = out.v_means2d_abs != nullptr;
   dispatch_tile_size(a.tile_size, [&]<int TS>() {
     dispatch_channels(a.D, [&]<int kD>() {
       if (direct) {
@@ -465,16 +508,16 @@ bool rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
         pf(units, grain, [&](int64_t begin, int64_t end) {
           BackwardScratch<T, TS> s(a.D);
           for (int64_t item = begin * per_unit * tiles; item < end * per_unit * tiles; ++item)
-            backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink);
+            backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink, absgrad);
           if (s.bad_log) bad_log = true;
         });
       } else {
-        EntryBuffers<T> buf(a, out.v_backgrounds != nullptr);
+        EntryBuffers<T> buf(a, out.v_backgrounds != nullptr, absgrad);
         const BufferSink<T> sink{a, buf};
         pf(a.I * tiles, a.items_grain(), [&](int64_t begin, int64_t end) {
           BackwardScratch<T, TS> s(a.D);
           for (int64_t item = begin; item < end; ++item)
-            backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink);
+            backward_tile<T, TS, kD>(a, extents, log, item, v_out, v_alpha, s, sink, absgrad);
           if (s.bad_log) bad_log = true;
         });
         reduce_entry_buffers(a, buf, out, pf);
