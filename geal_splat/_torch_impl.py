@@ -266,7 +266,8 @@ def _composite_chunk(pix, means2d, conics, opac, feats, topk):
 
     Args:
         pix: Tensor  # [P, 2] pixel centres (x, y)
-        means2d: Tensor  # [n, 2] in front-to-back order
+        means2d: Tensor  # [n, 2] in front-to-back order, or [P, n, 2]: one copy per pixel (whose
+            gradient is then each pixel's own term, what absgrad sums)
         conics: Tensor  # [n, 3]
         opac: Tensor  # [n]
         feats: Tensor  # [n, D]
@@ -276,7 +277,7 @@ def _composite_chunk(pix, means2d, conics, opac, feats, topk):
         (out [P, D] without background, T_final [P], topk_weights [P, K], topk_pos [P, K] int64
         positions into the sorted list, -1 where empty)
     """
-    d = means2d[None, :, :] - pix[:, None, :]  # [P, n, 2], d = mean2d − pixel centre
+    d = (means2d if means2d.dim() == 3 else means2d[None, :, :]) - pix[:, None, :]  # [P, n, 2], mean2d − pixel centre
     dx, dy = d[..., 0], d[..., 1]
     sigma = 0.5 * (conics[:, 0] * dx * dx + conics[:, 2] * dy * dy) + conics[:, 1] * dx * dy
     alpha = torch.clamp(opac * torch.exp(-sigma), max=ALPHA_MAX)
@@ -318,6 +319,7 @@ def composite_dense(
     backgrounds: Optional[Tensor] = None,  # [..., C, D]
     topk: int = 0,
     checkpoint_chunks: bool = True,
+    absgrad_hook=None,
 ) -> dict:
     """Front-to-back alpha compositing of D channels at every pixel against every valid Gaussian.
 
@@ -333,6 +335,10 @@ def composite_dense(
         topk: number of top contributors per pixel to return (0: none).
         checkpoint_chunks: when the image needs several chunks, recompute each in backward instead
             of storing its [pixels, Gaussians] intermediates.
+        absgrad_hook: when given (and means2d requires grad), each chunk composites a per-pixel copy
+            of the sorted means and, in backward, calls ``absgrad_hook(image, order, s)`` with
+            s [n, 2] = Σ over the chunk's pixels of |that pixel's gradient term| of the means at
+            Gaussian indices ``order`` of flattened image ``image`` (plain autograd; no checkpoint).
 
     Returns:
         dict with ``colors`` [..., C, H, W, D], ``alphas`` [..., C, H, W, 1] (= 1 − T_final),
@@ -367,7 +373,8 @@ def composite_dense(
         n = order.numel()
         chunk = max(1, _CHUNK_ELEMENTS // max(n, n_chan, 1))
         # One chunk is already within the memory bound: checkpointing it would only cost time.
-        recompute = need_grad and checkpoint_chunks and n_pix > chunk
+        recompute = need_grad and checkpoint_chunks and n_pix > chunk and absgrad_hook is None
+        per_pixel = absgrad_hook is not None and need_grad and g_m2d.requires_grad
         pieces = []
         for start in range(0, n_pix, chunk):
             pix = pix_all[start : start + chunk]
@@ -377,6 +384,10 @@ def composite_dense(
                                torch.full((p, topk), -1, dtype=torch.long)))
             elif recompute:
                 pieces.append(checkpoint(_composite_chunk, pix, g_m2d, g_con, g_opa, g_feat, topk, use_reentrant=False))
+            elif per_pixel:
+                m_pp = g_m2d[None].expand(pix.shape[0], n, 2)
+                m_pp.register_hook(lambda g, cam=cam, order=order: absgrad_hook(cam, order, g.abs().sum(0)))
+                pieces.append(_composite_chunk(pix, m_pp, g_con, g_opa, g_feat, topk))
             else:
                 pieces.append(_composite_chunk(pix, g_m2d, g_con, g_opa, g_feat, topk))
         out = torch.cat([p[0] for p in pieces])
@@ -459,6 +470,7 @@ def rasterization(
     *,
     topk: int = 0,
     checkpoint_chunks: bool = True,
+    absgrad: bool = False,
 ):
     """Dense reference of ``geal_splat.rasterization`` (gsplat's argument order; slow).
 
@@ -484,6 +496,9 @@ def rasterization(
         covars: optional world-space covariances used instead of quats and scales.
         topk: per-pixel number of top contributors to report in meta.
         checkpoint_chunks: see :func:`composite_dense`.
+        absgrad: gsplat's absgrad by plain autograd: after backward, ``meta["means2d"].absgrad``
+            [..., C, N, 2] holds per Gaussian and camera Σ over pixels of |each pixel's term of
+            dL/dmeans2d| (per-pixel copies of the means; checkpointing is then off).
 
     Returns:
         (render_colors [..., C, H, W, D'] with D' = D, 1 or D + 1 by mode,
@@ -550,8 +565,17 @@ def rasterization(
         _check(bg.shape == batch + (n_cam, feats.shape[-1]),
                f"backgrounds must be {tuple(batch + (n_cam, n_chan))}, got {tuple(backgrounds.shape)}")
 
+    hook = None
+    if absgrad:
+        target = proj["means2d"]
+        acc = torch.zeros(target.shape, dtype=target.dtype).reshape(-1, n_gauss, 2)
+
+        def hook(image, order, s):  # accumulates chunk by chunk; the attribute is the running sum
+            acc[image].index_add_(0, order, s)
+            target.absgrad = acc.reshape(target.shape)
+
     comp = composite_dense(proj["means2d"], proj["conics"], proj["depths"], proj["valid"], opac_cam, feats,
-                           int(width), int(height), bg, int(topk), checkpoint_chunks)
+                           int(width), int(height), bg, int(topk), checkpoint_chunks, absgrad_hook=hook)
     render, alphas = comp["colors"], comp["alphas"]
     if render_mode in ("ED", "RGB+ED"):
         expected = render[..., -1:] / torch.clamp(alphas, min=ED_MIN_ALPHA)
