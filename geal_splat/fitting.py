@@ -4,7 +4,7 @@ Used by tests/geal_splat/test_fit_3dgs.py and benchmarks/fit_3dgs.py. The target
 of a procedural textured object (a bumpy sphere with a checker texture, many small opaque Gaussians)
 from a ring of cameras; the fit starts from a sparse noisy point sample (an SfM stand-in), optimises
 means, quaternions, log-scales, logit-opacities and SH colours (degree 1) with Adam, grows and prunes
-with :class:`geal_splat.strategy.DensifyStrategy` from ``meta["means2d"].grad``, and refines the
+with :class:`geal_splat.strategy.DensifyStrategy` from ``meta["means2d"].grad`` (or ``.absgrad``), and refines the
 training cameras' poses (all but the first, which fixes the gauge) from a perturbed start through
 the gradient to ``viewmats``. A camera that is never trained on measures held-out PSNR.
 """
@@ -225,7 +225,7 @@ def fit_3dgs(cfg: FitConfig = FitConfig(), log_every: int = 0) -> dict:
         colors = torch.cat([params["sh0"], params["shN"]], dim=1)
         return rasterization(params["means"], params["quats"], params["scales"].exp(),
                              torch.sigmoid(params["opacities"]), colors, vm, K, W, H, sh_degree=cfg.sh_degree,
-                             packed=False)
+                             packed=False, absgrad=cfg.strategy.absgrad)
 
     surface = truth["means"][:: max(1, cfg.n_truth // 2000)]
 

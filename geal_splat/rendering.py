@@ -29,8 +29,6 @@ from ._validation import check_bool, check_int, validate_rasterization_inputs
 # gsplat keywords this CPU rasterizer does not implement, with the one value it accepts (gsplat's default).
 _UNSUPPORTED = {
     "sparse_grad": (False, "sparse gradients (COO layout)"),
-    "absgrad": (False, "absolute means2d gradients (AbsGS); they need a per-pixel |dL/dmeans2d| sum in the "
-                       "rasterizer's backward kernel"),
     "distributed": (False, "multi-GPU distributed rendering"),
     "camera_model": ("pinhole", "camera models other than 'pinhole'"),
 }
@@ -205,8 +203,13 @@ def rasterization(
             0; not used in the depth-only modes "D" and "ED".
         render_mode: "RGB" (the D channels), "D" (Σ tzᵢαᵢTᵢ), "ED" (expected depth, divided by
             max(alpha, 1e-10)), "RGB+D", "RGB+ED" (the D channels, then depth).
-        sparse_grad, absgrad, distributed, camera_model: gsplat features not supported here; any value
-            but gsplat's default raises TypeError.
+        absgrad: gsplat's AbsGS gradients: after a backward through the render,
+            ``meta["means2d"].absgrad`` holds, per Gaussian and camera, the sum over the pixels it
+            touches of the absolute value of each pixel's term of dL/dmeans2d, per component (x, y);
+            the same layout as meta["means2d"] ([..., C, N, 2], or [nnz, 2] when packed). Computed by
+            the backward kernel only when asked (no ``.absgrad`` attribute otherwise).
+        sparse_grad, distributed, camera_model: gsplat features not supported here; any value but
+            gsplat's default raises TypeError.
         rasterize_mode: "classic", or "antialiased" (opacities times the compensation
             sqrt(det(Σ2D − eps2d·I) / det(Σ2D)) of Mip-Splatting, as gsplat).
         channel_chunk, segmented: accepted for compatibility; no effect (all channels are
@@ -236,9 +239,10 @@ def rasterization(
         TypeError naming an unsupported gsplat feature; TypeError / ValueError naming the argument for
         wrong types, shapes, dtypes, devices, NaN/Inf.
     """
-    _reject_unsupported(dict(sparse_grad=sparse_grad, absgrad=absgrad, distributed=distributed,
-                             camera_model=camera_model), gsplat_kwargs)
+    _reject_unsupported(dict(sparse_grad=sparse_grad, distributed=distributed, camera_model=camera_model),
+                        gsplat_kwargs)
     packed = check_bool(packed, "packed")
+    absgrad = check_bool(absgrad, "absgrad")
     check_bool(segmented, "segmented")
     check_int(channel_chunk, "channel_chunk", 1)
     v = validate_rasterization_inputs(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
@@ -296,9 +300,14 @@ def rasterization(
 
     radii_i = radii.amax(-1).reshape(I, N)
     tile_offsets, flat_ids = ops.intersect_tiles(m2d_i, con_i, opa, dep_i, radii_i, width, height, tile_size)
+
+    def on_absgrad(v_abs):  # [I, N, 2] from the backward kernel -> meta["means2d"]'s layout, as gsplat
+        meta_means2d.absgrad = v_abs.reshape(I * N, 2)[pair] if packed else v_abs.reshape(meta_means2d.shape)
+
     render, alphas, topk_ids, topk_weights = ops.rasterize_to_pixels(
         m2d_i, con_i, col, opa, bg, tile_offsets, flat_ids, width, height, tile_size, topk,
-        depths=depth_channel, expected_depth=render_mode in ("ED", "RGB+ED"))
+        depths=depth_channel, expected_depth=render_mode in ("ED", "RGB+ED"), absgrad=absgrad,
+        on_absgrad=on_absgrad)
 
     img = batch + (C, height, width)
     render = render.reshape(img + (render.shape[-1],))

@@ -1,7 +1,9 @@
 """Adaptive density control for 3D Gaussian Splatting fits, in the style of gsplat's DefaultStrategy.
 
 After every backward, :meth:`DensifyStrategy.step_post_backward` accumulates the screen-space gradient
-norm of each visible Gaussian from ``meta["means2d"].grad`` (as gsplat's strategies read it). Every
+norm of each visible Gaussian from ``meta["means2d"].grad`` (as gsplat's strategies read it), or with
+``absgrad=True`` from ``meta["means2d"].absgrad`` (AbsGS, gsplat's ``DefaultStrategy(absgrad=True)``;
+render with ``rasterization(..., absgrad=True)`` and raise ``grow_grad2d``, typically to 0.0008). Every
 ``refine_every`` steps inside [refine_start, refine_stop) Gaussians whose mean gradient exceeds
 ``grow_grad2d`` are grown: small ones are cloned, large ones split in two (samples from the Gaussian,
 scales / 1.6); Gaussians with opacity below ``prune_opa`` or scale above ``prune_scale3d`` × scene
@@ -36,6 +38,10 @@ class DensifyStrategy:
         prune_scale3d: Gaussians with largest scale above prune_scale3d·scene_scale are pruned.
         refine_start, refine_stop, refine_every: refinement schedule in steps.
         max_gaussians: growth stops at this count.
+        absgrad: accumulate the norms of ``meta["means2d"].absgrad`` (the per-pixel absolute
+            gradient sums of ``rasterization(..., absgrad=True)``) instead of ``.grad``, as gsplat's
+            DefaultStrategy(absgrad=True) does. They are larger than the plain gradients (no
+            cancellation between pixels), so grow_grad2d is typically 0.0008 instead of 0.0002.
     """
 
     scene_scale: float = 1.0
@@ -47,6 +53,7 @@ class DensifyStrategy:
     refine_stop: int = 1000
     refine_every: int = 50
     max_gaussians: int = 1_000_000
+    absgrad: bool = False
 
     def __post_init__(self):
         self.grad2d = None
@@ -60,7 +67,8 @@ class DensifyStrategy:
             params: the Gaussians' parameters (leaves), edited in place of the dict.
             optimizers: one Adam per parameter name (its single param group holds params[name]).
             meta: the meta of the render whose backward just ran, from ``rasterization(...,
-                packed=False)`` or packed=True, with ``meta["means2d"].retain_grad()`` called.
+                packed=False)`` or packed=True, with ``meta["means2d"].retain_grad()`` called (with
+                ``absgrad``: rendered with ``absgrad=True``; retain_grad is then not needed).
             step: the step just taken.
             generator: random numbers for the split samples.
 
@@ -78,9 +86,16 @@ class DensifyStrategy:
 
     @torch.no_grad()
     def _accumulate(self, meta: dict, n: int) -> None:
-        grad = meta["means2d"].grad
-        if grad is None:
-            raise ValueError("meta['means2d'] has no gradient: call meta['means2d'].retain_grad() before backward")
+        if self.absgrad:
+            grad = getattr(meta["means2d"], "absgrad", None)
+            if grad is None:
+                raise ValueError("meta['means2d'] has no absgrad: render with rasterization(..., absgrad=True) and "
+                                 "run backward first")
+        else:
+            grad = meta["means2d"].grad
+            if grad is None:
+                raise ValueError("meta['means2d'] has no gradient: call meta['means2d'].retain_grad() before "
+                                 "backward")
         if self.grad2d is None or self.grad2d.shape[0] != n:
             self.grad2d = torch.zeros(n, dtype=grad.dtype)
             self.count = torch.zeros(n, dtype=grad.dtype)

@@ -57,7 +57,6 @@ def test_positional_call_reaches_the_right_arguments():
 
 @pytest.mark.parametrize("kw,name", [
     (dict(sparse_grad=True), "sparse_grad"),
-    (dict(absgrad=True), "absgrad"),
     (dict(distributed=True), "distributed"),
     (dict(camera_model="fisheye"), "camera_model"),
     (dict(camera_model="ortho"), "camera_model"),
