@@ -271,3 +271,27 @@ def test_strategy_absgrad_needs_the_attribute():
     plain = DensifyStrategy()
     plain._accumulate(meta, 12)
     assert (strat.grad2d >= plain.grad2d * (1 - 1e-12)).all() and (strat.grad2d > plain.grad2d).any()
+
+
+def test_absgrad_under_torch_compile_with_a_graph_break():
+    """torch.compile (fullgraph=False) runs absgrad's autograd Function eagerly (a graph break: its
+    backward sets an attribute on a tensor outside it, which dynamo does not trace) and gives
+    eager's values."""
+    torch._dynamo.reset()
+    scene = make_scene(n=20, n_cams=2, width=24, height=20, seed=95, dtype=torch.float32)
+
+    def f(means):
+        render, _, meta = geal_splat.rasterization(means, scene["quats"], scene["scales"], scene["opacities"],
+                                                   scene["colors"], scene["viewmats"], scene["Ks"], 24, 20,
+                                                   packed=False, absgrad=True)
+        return render, meta["means2d"]
+
+    outs = []
+    for fn in (torch.compile(f, backend="aot_eager"), f):
+        m = scene["means"].clone().requires_grad_()
+        render, m2 = fn(m)
+        render.sum().backward()
+        outs.append(m2.absgrad)
+    torch._dynamo.reset()
+    assert outs[1].abs().max() > 0
+    torch.testing.assert_close(outs[0], outs[1])

@@ -257,7 +257,8 @@ def test_depth_only_without_colors(render_mode):
 
 
 def test_lower_case_depth_modes_are_refused():
-    # gsplat 1.x documents the five upper-case modes only; the lower-case ones of later forks are refused.
+    # gsplat asserts render_mode in ["RGB", "D", "ED", "RGB+D", "RGB+ED"] (gsplat/rendering.py, also its
+    # Literal type); it has no lower-case modes, so these are refused.
     scene = make_scene(n=4, n_cams=1, seed=2)
     for mode in ("d", "Ed", "RGB+d", "RGB-Ed"):
         with pytest.raises(ValueError, match="render_mode must be one of"):
