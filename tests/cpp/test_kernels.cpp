@@ -584,12 +584,16 @@ void test_thread_independence(int64_t D) {
   for (auto& x : ga) x = U(rng);
   // threads = 1 sums in place (direct), threads > 1 with one image goes through the
   // per-intersection buffers: both must give the same bits.
-  auto run = [&](auto pf, int64_t threads, bool want_bg, const HitLogView<double>* log = nullptr) {
-    std::vector<double> out(s.N * 2 + s.N * 3 + s.N * s.D + s.N + s.D, 0.0);
+  // With want_abs the absolute means2d sums (absgrad) follow, [N, 2], after the other outputs.
+  const int64_t n_plain = s.N * 2 + s.N * 3 + s.N * s.D + s.N + s.D;
+  auto run = [&](auto pf, int64_t threads, bool want_bg, const HitLogView<double>* log = nullptr,
+                 bool want_abs = false) {
+    std::vector<double> out(n_plain + (want_abs ? s.N * 2 : 0), 0.0);
     double* p = out.data();
     RasterGrads<double> grads;
     grads.v_means2d = p; grads.v_conics = p + s.N * 2; grads.v_colors = p + s.N * 5;
     grads.v_opacities = p + s.N * (5 + s.D); grads.v_backgrounds = want_bg ? p + s.N * (6 + s.D) : nullptr;
+    grads.v_means2d_abs = want_abs ? p + n_plain : nullptr;
     rasterize_backward(a, g.data(), ga.data(), grads, threads, pf, log);
     return out;
   };
@@ -598,6 +602,19 @@ void test_thread_independence(int64_t D) {
     const auto b2 = run(ThreadsFor{2}, 2, want_bg);
     const auto b3 = run(ThreadsFor{3}, 3, want_bg);
     EXPECT(b1 == b2 && b1 == b3, "backward differs between thread counts / direct and buffered sums");
+    // absgrad: the same bits across thread counts, the other gradients unchanged (to rounding:
+    // the loop with the sums may contract differently), and |grad| <= absgrad per component.
+    const auto a1 = run(SerialFor{}, 1, want_bg, nullptr, true);
+    EXPECT(a1 == run(ThreadsFor{2}, 2, want_bg, nullptr, true) && a1 == run(ThreadsFor{3}, 3, want_bg, nullptr, true),
+           "absgrad backward differs between thread counts / direct and buffered sums");
+    bool close = true, bounded = true, some = false;
+    for (int64_t k = 0; k < n_plain; ++k) close &= std::abs(a1[k] - b1[k]) <= 1e-12 * (1 + std::abs(b1[k]));
+    for (int64_t k = 0; k < s.N * 2; ++k) {
+      bounded &= a1[n_plain + k] >= std::abs(b1[k]) * (1 - 1e-12);
+      some |= a1[n_plain + k] > 0;
+    }
+    EXPECT(close, "asking for absgrad changed the other gradients");
+    EXPECT(bounded && some, "absgrad is not >= |means2d gradient| (or all zero)");
   }
   // The forward's hit log (collected by 1 or 3 threads, i.e. one chunk or several) gives the
   // replay's gradients bit for bit; a log over its budget is dropped.
