@@ -218,6 +218,16 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
   return out;
 }
 
+// The geometry loop with the absolute sums, out of line: inlined next to the plain loop it cost
+// that loop registers (3 more stack accesses in the wide-channel loop on AVX2), so the plain
+// backward keeps the code it had before absgrad existed.
+template <typename T, int TS, typename ChannelTerm>
+[[gnu::noinline]] GeometryGrad hit_geometry_grad_abs(const HitArrays<T>& hits, int64_t padded, T opk, T mx, T my, T qa,
+                                                     T qb, T qc, int64_t x0, int64_t y0, double* suffix,
+                                                     ChannelTerm& channel_term) {
+  return hit_geometry_grad<T, TS, true>(hits, padded, opk, mx, my, qa, qb, qc, x0, y0, suffix, channel_term);
+}
+
 // dL/dw_i = g_p . c_i (+ g_depth_p z_i) for a compile-time channel count kD (RGB, depth, ...), in
 // vectors over hits: the cotangents come from the tile's planar copy (one row of TS * TS + 1
 // values per channel, the last the padding slot's 0), gathered by pixel. Accumulates the colour
@@ -395,10 +405,11 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     GeometryGrad geo;
     // The geometry loop with or without the absolute sums (one branch per Gaussian and tile).
     auto geometry = [&](auto&& term) {
-      return absgrad ? hit_geometry_grad<T, TS, true>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k],
-                                                      x0, y0, s.suffix.data(), term)
-                     : hit_geometry_grad<T, TS, false>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k],
-                                                       x0, y0, s.suffix.data(), term);
+      if (absgrad)
+        return hit_geometry_grad_abs<T, TS>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
+                                            s.suffix.data(), term);
+      return hit_geometry_grad<T, TS, false>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
+                                             s.suffix.data(), term);
     };
     if constexpr (kD > 0) {
       // Channels and geometry in one pass of vectors over the hits.
