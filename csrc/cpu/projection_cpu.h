@@ -229,14 +229,27 @@ inline void centre_lanes(const ProjectionArgs<T>& a, int64_t sn, int64_t count, 
   for (int k = 0; k < 3; ++k) mu[k] = ProjLanes<T>::load(col[k]);
 }
 
+// A projection of fewer (camera, Gaussian) pairs than this runs inline, as one chunk. The forward
+// costs about 30 ns a pair on one core with one camera (less with many: the world covariance is
+// shared), the backward about twice that, so this is about a millisecond of forward work. A
+// parallel region gains a fraction of that on an idle core but waits a whole scheduler slice for
+// its second thread whenever another process holds that core: scene (b) of issue 9 (2048 pairs)
+// took 7-12 ms in each projection pass on 2 threads with one core busy, against 0.07 ms inline.
+// Every output of a work item depends on that item alone, so the grain never changes a bit.
+constexpr int64_t kProjectionSerialPairs = int64_t(1) << 15;
+
 // The parallel work items of both passes: every block of W Gaussians [n0, n0 + count) of every
 // scene s, with the block's world covariances and centres on lanes; f(s, n0, count, w, mu).
-// `gaussians_per_chunk` sets the parallel grain.
+// `gaussians_per_chunk` sets the parallel grain of a projection of at least `serial_pairs` pairs;
+// smaller ones run inline (a single chunk: no parallel region at all).
 template <typename T, typename ParallelFor, typename F>
-void for_each_gaussian_block(const ProjectionArgs<T>& a, int64_t gaussians_per_chunk, ParallelFor&& pf, F&& f) {
+void for_each_gaussian_block(const ProjectionArgs<T>& a, int64_t gaussians_per_chunk, int64_t serial_pairs,
+                             ParallelFor&& pf, F&& f) {
   constexpr int W = ProjLanes<T>::W;
-  const int64_t blocks = (a.N + W - 1) / W;
-  pf(a.S * blocks, std::max<int64_t>(1, gaussians_per_chunk / W), [&](int64_t begin, int64_t end) {
+  const int64_t blocks = (a.N + W - 1) / W, items = a.S * blocks;
+  const int64_t pairs = a.S * a.N * std::max<int64_t>(a.C, 1);
+  const int64_t grain = pairs < serial_pairs ? std::max<int64_t>(items, 1) : std::max<int64_t>(1, gaussians_per_chunk / W);
+  pf(items, grain, [&](int64_t begin, int64_t end) {
     for (int64_t item = begin; item < end; ++item) {
       const int64_t s = item / blocks, n0 = (item % blocks) * W, count = std::min<int64_t>(W, a.N - n0);
       WorldLanes<T> w;
@@ -257,7 +270,7 @@ template <typename T, typename ParallelFor>
 void projection_forward(const ProjectionArgs<T>& a, T* means2d, T* conics, T* depths, int32_t* radii, ParallelFor&& pf) {
   using L = ProjLanes<T>;
   using V = typename L::V;
-  for_each_gaussian_block(a, 256, pf, [&](int64_t s, int64_t n0, int64_t count, const WorldLanes<T>& w,
+  for_each_gaussian_block(a, 256, kProjectionSerialPairs, pf, [&](int64_t s, int64_t n0, int64_t count, const WorldLanes<T>& w,
                                           const V* mu) {
     for (int64_t c = 0; c < a.C; ++c) {
       CameraLanes<T> ct;
@@ -302,7 +315,7 @@ void projection_backward(const ProjectionArgs<T>& a, const T* v_means2d, const T
   using L = ProjLanes<T>;
   using V = typename L::V;
   constexpr int W = L::W;
-  for_each_gaussian_block(a, 64, pf, [&](int64_t s, int64_t n0, int64_t count, const WorldLanes<T>& w,
+  for_each_gaussian_block(a, 64, kProjectionSerialPairs / 2, pf, [&](int64_t s, int64_t n0, int64_t count, const WorldLanes<T>& w,
                                          const V* mu) {
     const int64_t sn0 = s * a.N + n0;
     V vmu[3] = {}, vSigma[9] = {};

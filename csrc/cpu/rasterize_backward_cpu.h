@@ -455,7 +455,10 @@ bool rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
   if (!log) ext.compute(a, pf);
   const GaussianExtents<T>* extents = log ? nullptr : &ext;
   const int64_t tiles = a.tiles(), per_unit = images_per_unit(a), units = a.I / per_unit;
-  const bool direct = threads <= 1 || units >= 4 * threads;
+  // A backward whose work runs inline anyway (items_grain() covers every item: see kSerialWork)
+  // takes the direct way too, as on one thread: the buffered way's entry buffers and reduction
+  // would only add work to a render too small for a parallel region.
+  const bool direct = threads <= 1 || units >= 4 * threads || a.items_grain() >= a.I * tiles;
   std::atomic<bool> bad_log{false};
   dispatch_tile_size(a.tile_size, [&]<int TS>() {
     dispatch_channels(a.D, [&]<int kD>() {
