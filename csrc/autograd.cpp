@@ -46,6 +46,9 @@ class ProjectionFunction : public torch::autograd::Function<ProjectionFunction> 
     ctx->saved_data["near_plane"] = near_plane;
     ctx->saved_data["far_plane"] = far_plane;
     ctx->mark_non_differentiable({radii});
+    // backward() fills in the cotangents that are not given (or_zeros): autograd's own
+    // materialisation would also fill one for radii on every backward.
+    ctx->set_materialize_grads(false);
     return {means2d, conics, depths, radii};
   }
 
@@ -91,6 +94,11 @@ class RasterizeFunction : public torch::autograd::Function<RasterizeFunction> {
     ctx->saved_data["tile_size"] = tile_size;
     ctx->saved_data["expected_depth"] = expected_depth;
     ctx->mark_non_differentiable({topk_ids, topk_weights, hit_starts, hit_pixels, hit_values});
+    // backward() fills in the render and alpha cotangents when they are not given (or_zeros).
+    // Autograd's own materialisation would allocate and zero-fill a cotangent for every output on
+    // every backward, the hit log's [2, hits] values included: for scene (b) of issue 9 a fill large
+    // enough for a parallel region, whose OpenMP worker then spun for ~20 ms on a contended core.
+    ctx->set_materialize_grads(false);
     return {render, alphas, topk_ids, topk_weights, hit_starts, hit_pixels, hit_values};
   }
 
