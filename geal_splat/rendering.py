@@ -284,11 +284,14 @@ def rasterization(
 
     # meta["means2d"] is the tensor the compositing reads (a view of it, or scattered back from the
     # packed rows), so its .grad after backward is the gradient densification strategies use.
+    # Gathers and scatters by index_select / index_copy, not advanced indexing: ATen's index and
+    # index_put kernels open a parallel region from 3000 elements on, and with another process on
+    # the second core each region waits for it (issue 9: 80 ms instead of 3 for scene (b)).
     vis_flat = visible.reshape(I * N)
     if packed:
         pair = vis_flat.nonzero()[:, 0]  # visible (image, Gaussian) pairs in image-major order
-        meta_means2d = means2d.reshape(I * N, 2)[pair]
-        m2d_i = torch.zeros((I * N, 2), dtype=means2d.dtype).index_put((pair,), meta_means2d).reshape(I, N, 2)
+        meta_means2d = means2d.reshape(I * N, 2).index_select(0, pair)
+        m2d_i = torch.zeros((I * N, 2), dtype=means2d.dtype).index_copy(0, pair, meta_means2d).reshape(I, N, 2)
     else:
         meta_means2d = means2d.reshape(batch + (C, N, 2))
         m2d_i = meta_means2d.reshape(I, N, 2)
@@ -308,10 +311,11 @@ def rasterization(
     if packed:
         image_ids, gaussian_ids = pair // N, pair % N
         batch_ids, camera_ids = image_ids // C, image_ids % C
-        lut = torch.full((I * N,), -1, dtype=torch.int64)
-        lut[pair] = torch.arange(pair.numel(), dtype=torch.int64)
-        per_pair = dict(radii=radii.reshape(I * N, 2)[pair], means2d=meta_means2d, depths=dep_i.reshape(-1)[pair],
-                        conics=con_i.reshape(I * N, 3)[pair], opacities=opa_cam.reshape(-1)[pair])
+        lut = torch.full((I * N,), -1, dtype=torch.int64).index_copy_(0, pair, torch.arange(pair.numel()))
+        per_pair = dict(radii=radii.reshape(I * N, 2).index_select(0, pair), means2d=meta_means2d,
+                        depths=dep_i.reshape(-1).index_select(0, pair),
+                        conics=con_i.reshape(I * N, 3).index_select(0, pair),
+                        opacities=opa_cam.reshape(-1).index_select(0, pair))
     else:
         batch_ids = camera_ids = gaussian_ids = lut = None
         cn = batch + (C, N)
