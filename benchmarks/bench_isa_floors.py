@@ -2,6 +2,7 @@
 
 Usage:
     python benchmarks/bench_isa_floors.py [--repeats 7] [--out benchmarks/results] [--quick]
+    python benchmarks/bench_isa_floors.py --contention-only [--contention-repeats 21]
 
 For each scene, in one process, the ISA paths this CPU runs (geal_splat.set_isa) and the scalar
 baseline (benchmarks/scalar_baseline, handed the projected 2D Gaussians: its projection costs
@@ -12,11 +13,13 @@ compositing; forward under no_grad, or forward + ``autograd.grad`` of (render, a
 random cotangents to every input). The baseline's render is checked against geal_splat's first.
 
 Also measured: the D <= 4 path against the general one on the same Gaussians (4 channels against
-5, and RGB against 64 channels); and scene (b) on 2 threads while another process keeps one core
-busy, against 1 thread (wall time, the default path): the whole call, the ops after projection
-(binning, compositing forward and backward) and the projection forward alone.
+5, and RGB against 64 channels); and scene (b) on 2 threads while a busy-loop process pinned to the
+last core keeps it busy, against 1 thread without it (wall time, every path, median of
+--contention-repeats interleaved rounds): the whole call, the ops after projection (binning,
+compositing forward and backward) and the projection forward alone. The floor: at most 1.5x.
 
-Writes isa_floors.json and isa_floors.md into --out; prints the table.
+Writes isa_floors.json and isa_floors.md into --out; prints the table. With --contention-only, only
+the contention measurement (isa_contention.json and .md).
 """
 from __future__ import annotations
 
@@ -172,32 +175,73 @@ def measure(case: Case, paths, passes, repeats: int) -> dict:
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-def contention(case: Case, repeats: int) -> dict:
-    """Wall time of fwd+bwd on 1 thread, then on 2 threads while a busy process holds a core."""
+def busy_core_process(core: int | None):
+    """A process that spins on one core (pinned to `core` when given) until killed."""
+    code = "while True: pass"
+    if core is not None:
+        code = f"import os; os.sched_setaffinity(0, {{{core}}})\n" + code
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+def contention(case: Case, paths, repeats: int) -> dict:
+    """Wall time of (b)'s fwd+bwd per ISA path: on 1 thread (no busy process), then on 2 threads while
+    a busy-loop process pinned to the last core keeps it busy. Rounds interleave the paths; medians.
+    Also the parts: the ops after projection (binning, compositing forward and backward) and the
+    projection forward alone."""
     import torch
 
-    def wall(n, fn):
-        torch.set_num_threads(n)
-        fn()
-        t = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            t.append(time.perf_counter() - t0)
-        return statistics.median(t)
+    import geal_splat
 
     parts = {"whole": case.gs_fwdbwd, "ops_after_projection": case.ops_fwdbwd, "projection_forward": case.projection}
-    one = {k: wall(1, f) for k, f in parts.items()}
-    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+    def rounds(n_threads):
+        torch.set_num_threads(n_threads)
+        t = {}
+        for path in paths:  # warm-up
+            geal_splat.set_isa(path)
+            for fn in parts.values():
+                fn()
+        for _ in range(repeats):
+            for path in paths:
+                geal_splat.set_isa(path)
+                for k, fn in parts.items():
+                    t0 = time.perf_counter()
+                    fn()
+                    t.setdefault((path, k), []).append(time.perf_counter() - t0)
+        return t
+
+    one = rounds(1)
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    busy = busy_core_process(cores[-1] if len(cores) >= 2 else None)
     try:
         time.sleep(0.5)
-        two = {k: wall(2, f) for k, f in parts.items()}
+        two = rounds(2)
+        # Control: the same busy core with 1 thread. What 2 threads lose beyond this is threading's;
+        # the rest is the busy loop and other jobs sharing the cores (the machine's load average).
+        one_busy = rounds(1)
     finally:
         busy.kill()
         busy.wait()
     torch.set_num_threads(1)
-    return {"one_thread_s": one["whole"], "two_threads_busy_core_s": two["whole"], "ratio": two["whole"] / one["whole"],
-            "floor": 1.5, "parts_one_thread_s": one, "parts_two_threads_busy_core_s": two}
+    out = {"floor": 1.5, "repeats": repeats, "busy_core": cores[-1] if len(cores) >= 2 else None, "paths": {}}
+    for path in paths:
+        med1 = {k: statistics.median(one[(path, k)]) for k in parts}
+        med2 = {k: statistics.median(two[(path, k)]) for k in parts}
+        out["paths"][path] = {
+            "one_thread_s": med1["whole"], "two_threads_busy_core_s": med2["whole"],
+            "one_thread_busy_core_s": statistics.median(one_busy[(path, "whole")]),
+            "ratio": med2["whole"] / med1["whole"], "holds": med2["whole"] / med1["whole"] <= 1.5,
+            "two_threads_busy_core_max_s": max(two[(path, "whole")]),
+            "parts_one_thread_s": med1, "parts_two_threads_busy_core_s": med2}
+    return out
+
+
+def print_contention(c: dict) -> None:
+    for path, r in c["paths"].items():
+        print(f"contention {path}: 1 thread {r['one_thread_s'] * 1e3:.2f} ms, 2 threads + busy core "
+              f"{r['two_threads_busy_core_s'] * 1e3:.2f} ms (max {r['two_threads_busy_core_max_s'] * 1e3:.2f} ms), "
+              f"ratio {r['ratio']:.2f} (floor <= {c['floor']}) " + ("holds" if r["holds"] else "FAILS") +
+              f"; control: 1 thread + busy core {r['one_thread_busy_core_s'] * 1e3:.2f} ms", flush=True)
 
 
 def run(args) -> dict:
@@ -213,6 +257,12 @@ def run(args) -> dict:
            "baseline": "benchmarks/scalar_baseline (g++ -O3 -march=native, one thread, per-pixel depth-sorted "
                        "lists, no tiles, no explicit SIMD; handed the projected 2D Gaussians)",
            "scenes": [], "channels": [], "contention": None}
+    if args.contention_only:
+        case = Case(build_scene(SCENES[0][2]), "RGB")
+        doc["contention"] = contention(case, paths, args.contention_repeats)
+        doc["loadavg_end"] = os.getloadavg()
+        doc["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+        return doc
     scenes = SCENES[:2] if args.quick else SCENES
     for key, label, spec, mode, floors in scenes:
         case = Case(build_scene(spec), mode)
@@ -235,8 +285,8 @@ def run(args) -> dict:
                                                    for p in ("fwd", "fwdbwd")}})
         case.base.free()
     case = Case(build_scene(SCENES[0][2]), "RGB")
-    geal_splat.set_isa(paths[-1])
-    doc["contention"] = dict(contention(case, args.repeats), path=paths[-1])
+    doc["contention"] = contention(case, paths, args.contention_repeats)
+    print_contention(doc["contention"])
     doc["loadavg_end"] = os.getloadavg()
     doc["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     return doc
@@ -266,14 +316,26 @@ def markdown(doc: dict) -> str:
         kind = "D ≤ 4" if c["channels"] <= 4 else "general"
         out.append(f"| {c['channels']} | {kind} | " + " | ".join(f"{ms(c[f'{p}_fwd_s'])} | {ms(c[f'{p}_fwdbwd_s'])}"
                                                                 for p in doc["paths"]) + " |")
-    c = doc["contention"]
-    out += ["", f"## (b) fwd+bwd on 2 threads with one core kept busy by another process ({c['path']}, wall time)", "",
-            f"1 thread: {ms(c['one_thread_s'])}; 2 threads, one core busy: {ms(c['two_threads_busy_core_s'])}; "
-            f"ratio {c['ratio']:.2f} (floor ≤ {c['floor']}).", "",
-            "| part | 1 thread | 2 threads, one core busy |", "|---|---|---|"]
-    for k, t1 in c["parts_one_thread_s"].items():
-        out.append(f"| {k} | {ms(t1)} | {ms(c['parts_two_threads_busy_core_s'][k])} |")
-    return "\n".join(out) + "\n"
+    return "\n".join(out + contention_markdown(doc["contention"])) + "\n"
+
+
+def contention_markdown(c: dict) -> list:
+    ms = lambda s: f"{s * 1e3:.2f} ms" if s < 1 else f"{s:.3f} s"  # noqa: E731
+    out = ["", "## (b) fwd+bwd on 2 threads with one core kept busy by another process (wall time)", "",
+           f"Median of {c['repeats']} interleaved rounds per path; the busy loop is pinned to core {c['busy_core']}; "
+           "the 1-thread times are measured first, without it.", "",
+           "| path | 1 thread | 2 threads, one core busy | slowest round | ratio | floor | holds | "
+           "control: 1 thread, one core busy |",
+           "|---|---|---|---|---|---|---|---|"]
+    for path, r in c["paths"].items():
+        out.append(f"| {path} | {ms(r['one_thread_s'])} | {ms(r['two_threads_busy_core_s'])} | "
+                   f"{ms(r['two_threads_busy_core_max_s'])} | {r['ratio']:.2f} | ≤ {c['floor']} | "
+                   f"{'yes' if r['holds'] else '**no**'} | {ms(r['one_thread_busy_core_s'])} |")
+    out += ["", "| path | part | 1 thread | 2 threads, one core busy |", "|---|---|---|---|"]
+    for path, r in c["paths"].items():
+        for k, t1 in r["parts_one_thread_s"].items():
+            out.append(f"| {path} | {k} | {ms(t1)} | {ms(r['parts_two_threads_busy_core_s'][k])} |")
+    return out
 
 
 def main(argv=None) -> int:
@@ -281,9 +343,23 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=7, help="interleaved rounds per scene (median)")
     ap.add_argument("--quick", action="store_true", help="skip the GEAL batch")
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    ap.add_argument("--contention-only", action="store_true",
+                    help="only (b) on 2 threads with one core kept busy, per path (writes isa_contention.{json,md})")
+    ap.add_argument("--contention-repeats", type=int, default=21, help="rounds of the contention measurement")
     args = ap.parse_args(argv)
     doc = run(args)
     os.makedirs(args.out, exist_ok=True)
+    if args.contention_only:
+        with open(os.path.join(args.out, "isa_contention.json"), "w") as f:
+            json.dump(doc, f, indent=1)
+        md = "\n".join([f"# (b) under contention ({doc['started']})", "",
+                         f"CPU: **{doc['cpu']}**; torch {doc['torch']}; 1-minute load average "
+                         f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end."]
+                        + contention_markdown(doc["contention"])) + "\n"
+        with open(os.path.join(args.out, "isa_contention.md"), "w") as f:
+            f.write(md)
+        print(md)
+        return 0
     with open(os.path.join(args.out, "isa_floors.json"), "w") as f:
         json.dump(doc, f, indent=1)
     md = markdown(doc)
