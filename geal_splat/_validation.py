@@ -212,11 +212,13 @@ def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewm
 
     check_output_size(math.prod(batch) * C, width, height, render_channels(render_mode, D), topk)
 
-    for name, x in (("means", means), ("quats", quats), ("scales", scales), ("covars", covars),
-                    ("opacities", opacities), ("colors", colors), ("viewmats", viewmats), ("Ks", Ks),
-                    ("backgrounds", backgrounds)):
-        if x is not None:
-            check_finite(x, name)
+    # check_finite's test, inlined: one is_compiling() for all of them (this runs on every render).
+    if not torch.compiler.is_compiling():
+        for name, x in (("means", means), ("quats", quats), ("scales", scales), ("covars", covars),
+                        ("opacities", opacities), ("colors", colors), ("viewmats", viewmats), ("Ks", Ks),
+                        ("backgrounds", backgrounds)):
+            if x is not None and x.numel() > 0 and not _C.all_finite(x.detach()):
+                raise ValueError(f"{name} contains NaN or Inf")
     if covars is not None:
         check_covariances(covars, "covars")
 

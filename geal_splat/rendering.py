@@ -70,6 +70,11 @@ def _project_camera_space(means, quats, scales, covars, viewmats, Ks, width, hei
     return m2d.reshape(S, C, N, 2), con.reshape(S, C, N, 3), dep.reshape(S, C, N), rad.reshape(S, C, N, 2)
 
 
+def _shaped(x: Tensor, shape: tuple) -> Tensor:
+    """x.reshape(shape), or x itself when it has that shape already."""
+    return x if x.shape == shape else x.reshape(shape)
+
+
 def antialias_compensation(conics: Tensor, eps2d: float) -> Tensor:
     """sqrt(max(0, det(Σ2D − eps2d·I) / det(Σ2D))) from the conics (a, b, c) of Σ2D⁻¹, differentiably.
 
@@ -249,7 +254,9 @@ def rasterization(
     S = math.prod(batch)
     I = S * C
 
-    flat = lambda x, tail: None if x is None else x.reshape((S,) + tail)  # noqa: E731
+    # Reshapes only where the shape changes: each one is a view in the forward and a ViewBackward
+    # node in the backward (five of them on the leaves of a single-scene render).
+    flat = lambda x, tail: None if x is None else _shaped(x, (S,) + tail)  # noqa: E731
     if covars is not None:
         quats = scales = None
     project = ops.project
@@ -261,10 +268,10 @@ def rasterization(
     visible = (radii > 0).all(-1)  # [S, C, N]
     if v["radius_clip"] > 0:
         visible &= (radii > v["radius_clip"]).any(-1)
-    radii = torch.where(visible[..., None], radii, torch.zeros_like(radii))
+    radii = radii * visible[..., None]  # int32: both radii 0 where not visible
 
     # Opacities shared by the C cameras ([S, N]) unless antialiased (per camera, [I, N]).
-    opa = opacities.reshape(S, N)
+    opa = _shaped(opacities, (S, N))
     if rasterize_mode == "antialiased":
         opa = (opa[:, None, :] * antialias_compensation(conics, v["eps2d"])).reshape(I, N)
 
@@ -277,7 +284,7 @@ def rasterization(
         if v["sh_degree"] is not None:
             col = _torch_impl.sh_colors(v["sh_degree"], means, colors, viewmats).reshape(I, N, 3)
         else:
-            col = colors.reshape(I if v["per_camera_colors"] else S, N, D)
+            col = _shaped(colors, (I if v["per_camera_colors"] else S, N, D))
         bg = None if backgrounds is None else backgrounds.reshape(I, D)
     dep_i = depths.reshape(I, N)
     depth_channel = dep_i if render_mode != "RGB" else None
@@ -309,8 +316,8 @@ def rasterization(
     tiles_y, tiles_x = tile_offsets.shape[1], tile_offsets.shape[2]
     opa_cam = (opa.reshape(S, opa.shape[0] // S, N).expand(S, C, N)).reshape(I, N)
     if packed:
-        image_ids, gaussian_ids = pair // N, pair % N
-        batch_ids, camera_ids = image_ids // C, image_ids % C
+        image_ids, gaussian_ids = torch.floor_divide(pair, N), torch.remainder(pair, N)
+        batch_ids, camera_ids = torch.floor_divide(image_ids, C), torch.remainder(image_ids, C)
         lut = torch.full((I * N,), -1, dtype=torch.int64).index_copy_(0, pair, torch.arange(pair.numel()))
         per_pair = dict(radii=radii.reshape(I * N, 2).index_select(0, pair), means2d=meta_means2d,
                         depths=dep_i.reshape(-1).index_select(0, pair),
