@@ -104,7 +104,10 @@ class HitLogBuilder {
     const int64_t n = int64_t(chunks_.size());
     std::vector<int64_t> base(n + 1, 0);
     for (int64_t c = 0; c < n; ++c) base[c + 1] = base[c] + chunks_[c]->size;
-    pf(n, 1, [&](int64_t begin, int64_t end) {
+    // Inline below kSerialHits (a copy of ~10 bytes a hit, a fraction of a millisecond): one
+    // chunk per forward chunk otherwise. Every chunk writes its own ranges: no bit depends on it.
+    constexpr int64_t kSerialHits = int64_t(1) << 18;
+    pf(n, base[n] < kSerialHits ? std::max<int64_t>(n, 1) : 1, [&](int64_t begin, int64_t end) {
       for (int64_t c = begin; c < end; ++c) {
         Chunk& ch = *chunks_[c];
         const int64_t entry_end = c + 1 < n ? chunks_[c + 1]->entry_begin : a_.M;

@@ -479,9 +479,19 @@ struct IntersectScratch {
   std::vector<int64_t> visible;       // [I]
 };
 
+// Work below which the binning's loops run inline (a single chunk, no parallel region): (image,
+// Gaussian) pairs, some 20-50 ns each (extents, rectangle, sort, fill), so about a millisecond. A
+// parallel region gains a fraction of that on an idle core but waits a scheduler slice for its
+// second thread when another process holds that core (issue 9; see kProjectionSerialPairs). Each
+// image, and each opacity row, is one thread's alone, so the grain changes no bit.
+constexpr int64_t kIntersectSerialPairs = int64_t(1) << 15;
+// The same for the sigma thresholds, a few ns per opacity.
+constexpr int64_t kThresholdSerialRows = int64_t(1) << 16;
+
 // Images per parallel chunk: small scenes run inline (a parallel region costs more than they do).
 template <typename T>
 inline int64_t images_grain(const IntersectArgs<T>& a) {
+  if (a.I * a.N < kIntersectSerialPairs) return std::max<int64_t>(a.I, 1);
   return std::max<int64_t>(1, 16384 / std::max<int64_t>(a.N, 1));
 }
 
@@ -498,7 +508,8 @@ void intersect_count(const IntersectArgs<T>& a, int64_t* counts, IntersectScratc
   const bool bracket = a.I / a.J <= 2;
   std::unique_ptr<double[]> thr(new double[(bracket ? 2 : 1) * a.J * a.N]);
   double* thr_eps = bracket ? thr.get() + a.J * a.N : nullptr;
-  pf(a.J * a.N, 16384, [&](int64_t begin, int64_t end) {
+  const int64_t rows = a.J * a.N;
+  pf(rows, rows < kThresholdSerialRows ? rows : 16384, [&](int64_t begin, int64_t end) {
     if (bracket) {
       sigma_threshold_bounds(a.opacities + begin, end - begin, thr.get() + begin, thr_eps + begin);
     } else {

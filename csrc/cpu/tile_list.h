@@ -26,7 +26,10 @@ struct GaussianExtents {
     thr.resize(total);
     rx.resize(total);
     ry.resize(total);
-    pf(a.I, std::max<int64_t>(1, 8192 / std::max<int64_t>(a.N, 1)), [&](int64_t begin, int64_t end) {
+    // Inline below kIntersectSerialPairs (image, Gaussian) pairs (a log and a square root each).
+    const int64_t grain =
+        total < kIntersectSerialPairs ? std::max<int64_t>(a.I, 1) : std::max<int64_t>(1, 8192 / std::max<int64_t>(a.N, 1));
+    pf(a.I, grain, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
         const T* op = a.opacities + a.opacity_row(i) * a.N;
         for (int64_t n = 0; n < a.N; ++n) {

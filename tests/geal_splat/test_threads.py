@@ -73,6 +73,28 @@ def test_projection_bitwise_above_and_below_the_serial_threshold():
         assert torch.equal(a, b) and torch.equal(a, c) and torch.equal(a, d)
 
 
+def test_binning_bitwise_across_thread_counts():
+    # 6 images x 6000 Gaussians: above kIntersectSerialPairs (2^15), so binning splits the images
+    # between 2 threads; the lists must be the same.
+    s = make_scene(batch=(2,), n=6000, n_cams=3, d=3, width=64, height=48, dtype=torch.float32, seed=6,
+                   spread=0.9, scale=(0.02, 0.08))
+    ops = torch.ops.geal_splat
+    m2, con, dep, radii = ops.projection_ewa(s["means"], s["quats"], s["scales"], None, s["viewmats"], s["Ks"], 64, 48,
+                                             0.3, 0.01, 1e10)
+    args = (m2.reshape(6, 6000, 2), con.reshape(6, 6000, 3), s["opacities"], dep.reshape(6, 6000),
+            radii.amax(-1).reshape(6, 6000), 64, 48, 8)
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = ops.intersect_tiles(*args)
+        torch.set_num_threads(2)
+        two = ops.intersect_tiles(*args)
+    finally:
+        torch.set_num_threads(old)
+    assert one[1].numel() > 6000
+    assert torch.equal(one[0], two[0]) and torch.equal(one[1], two[1])
+
+
 def _worker_cpu_ticks():
     """CPU time (clock ticks) of this process's threads other than the calling one (Linux)."""
     import os
