@@ -92,7 +92,20 @@ struct NoRowSink {
 // so that forward and backward run the same transmittance arithmetic (ctest checks the bits).
 template <typename T, int TS, typename RowSink = NoRowSink>
 GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
-                                           const HitArrays<T>& hits, RowSink rows = RowSink{}) {
+                                           const HitArrays<T>& hits, RowSink row_sink = RowSink{}) {
+#if GEAL_SPLAT_ISA_LEVEL == 1
+  // SSE2: the hit buffer's pointers, the sink and its flag as local copies, which the row loop keeps
+  // in registers (read through the parameters they were reloaded from the stack on every row: 23 ->
+  // 19 stack accesses in the RowAccumulator loops, 18 -> 13 in the others, check_stack_traffic.py).
+  // On AVX2 and AVX-512 the copies made the loops spill more (10 -> 11, 8 -> 14): not there.
+  const HitArrays<T> hit_buf = hits;
+  RowSink rows = row_sink;
+  const bool compact = rows.compact;
+#else
+  const HitArrays<T>& hit_buf = hits;
+  RowSink& rows = row_sink;
+  const bool& compact = rows.compact;
+#endif
   constexpr int W = kBlendLanes<T, TS>;
   using L = Lanes<T, W>;
   using V = typename L::V;
@@ -122,9 +135,9 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
       L::store(row, stop ? -t : (hit ? next : t));
       stopped += count_true<T, W>(stop);
       if constexpr (!std::is_same_v<RowSink, NoRowSink>) rows.row(ly, x, hit ? alpha * t : L::broadcast(T(0)));
-      if (rows.compact)
-        nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hits.p + nh, gauss, hits.gauss + nh, t,
-                                   hits.trans + nh);
+      if (compact)
+        nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hit_buf.p + nh, gauss, hit_buf.gauss + nh, t,
+                                   hit_buf.trans + nh);
     };
     if constexpr (kBlendRowsPerStep == 1) {
       for (int64_t ly = r0; ly <= r1; ++ly) {
