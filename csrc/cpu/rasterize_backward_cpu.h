@@ -398,7 +398,12 @@ void reduce_entry_buffers(const RasterArgs<T>& a, const EntryBuffers<T>& buf, co
                           ParallelFor&& pf) {
   const int64_t tiles = a.tiles(), D = a.D;
   auto image_begin = [&](int64_t i) { return i < a.I ? a.tile_offsets[i * tiles] : a.M; };
+  // Inline (one chunk) when the whole reduction is a fraction of a millisecond: the buffered way
+  // runs for renders above kSerialWork, whose reductions can still be tiny, and a region waits a
+  // scheduler slice for its second thread under contention. Each output row is one item's alone.
+  constexpr int64_t kSerialReduceWork = int64_t(1) << 18;
   auto grain = [&](int64_t rows, int64_t width) {
+    if ((a.M + rows) * width < kSerialReduceWork) return std::max<int64_t>(rows, 1);
     const int64_t work = (a.M / std::max<int64_t>(rows, 1) + 1) * width;
     return std::max<int64_t>(1, (int64_t(1) << 16) / work);
   };
