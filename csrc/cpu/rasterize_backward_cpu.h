@@ -447,7 +447,12 @@ void reduce_entry_buffers(const RasterArgs<T>& a, const EntryBuffers<T>& buf, co
                           ParallelFor&& pf) {
   const int64_t tiles = a.tiles(), D = a.D;
   auto image_begin = [&](int64_t i) { return i < a.I ? a.tile_offsets[i * tiles] : a.M; };
+  // Inline (one chunk) when the whole reduction is a fraction of a millisecond: the buffered way
+  // runs for renders above kSerialWork, whose reductions can still be tiny, and a region waits a
+  // scheduler slice for its second thread under contention. Each output row is one item's alone.
+  constexpr int64_t kSerialReduceWork = int64_t(1) << 18;
   auto grain = [&](int64_t rows, int64_t width) {
+    if ((a.M + rows) * width < kSerialReduceWork) return std::max<int64_t>(rows, 1);
     const int64_t work = (a.M / std::max<int64_t>(rows, 1) + 1) * width;
     return std::max<int64_t>(1, (int64_t(1) << 16) / work);
   };
@@ -508,7 +513,10 @@ bool rasterize_backward(const RasterArgs<T>& a, const T* v_out, const T* v_alpha
   if (!log) ext.compute(a, pf);
   const GaussianExtents<T>* extents = log ? nullptr : &ext;
   const int64_t tiles = a.tiles(), per_unit = images_per_unit(a), units = a.I / per_unit;
-  const bool direct = threads <= 1 || units >= 4 * threads;
+  // A backward whose work runs inline anyway (items_grain() covers every item: see kSerialWork)
+  // takes the direct way too, as on one thread: the buffered way's entry buffers and reduction
+  // would only add work to a render too small for a parallel region.
+  const bool direct = threads <= 1 || units >= 4 * threads || a.items_grain() >= a.I * tiles;
   std::atomic<bool> bad_log{false};
   const bool absgrad = out.v_means2d_abs != nullptr;
   dispatch_tile_size(a.tile_size, [&]<int TS>() {
