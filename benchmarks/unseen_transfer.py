@@ -78,7 +78,7 @@ def markdown(report: dict) -> str:
             seeds = entry.get("seed_ci", {}).get(kind)
             lines.append(f"| {name} | {kind} | {figures['auc']['count']} | "
                          f"{_ci(seeds) if seeds else '–'} | {_ci(figures['auc'])} | {_pct(figures['aiou']['mean'])} |")
-    lines += ["", "Per pair (AUC %; GEAL = mean over seeds):", "",
+    lines += ["", "Per pair (AUC %; checkpoints: mean over seeds):", "",
               "| pair | analogues in training | samples | " + " | ".join(report["predictors"]) + " |",
               "|---|---|---:|" + "---:|" * len(report["predictors"])]
     for pair, analogues in sorted(report["analogues"].items(), key=lambda kv: (not kv[1], kv[0])):
@@ -128,6 +128,7 @@ def main(argv=None) -> int:
     parser.add_argument("--data", required=True, help="geal-synth folder (LASO format) the checkpoints trained on")
     parser.add_argument("--checkpoints", nargs="*", default=[], help="stage-2 best.pt of each seed (unseen setting)")
     parser.add_argument("--name", default="run", help="suffix of the output files")
+    parser.add_argument("--label", default="GEAL", help="the checkpoints' row name (e.g. 'GEAL 3D-only')")
     parser.add_argument("--out", default=os.path.join(HERE, "results"))
     args = parser.parse_args(argv)
 
@@ -161,13 +162,21 @@ def main(argv=None) -> int:
                                 return_samples=True)
         per_seed.append((result["samples"], split_figures(result["samples"], pairs, kinds)))
     if per_seed:
-        # GEAL: every seed's samples pooled for the bootstrap; the seed CI over the seeds' means
-        pooled = {m: [v for samples, _ in per_seed for v in samples[m]] for m in ("auc", "aiou")}
-        entry = split_figures(pooled, pairs * len(per_seed), kinds * len(per_seed))
+        # The bootstrap resamples samples, each the mean of its seeds' values (as bench_geal's
+        # sample_ci: pooling the seeds would count each sample several times); the seed CI is over
+        # the seeds' means.
+        def per_sample_mean(metric):
+            out = []
+            for i in range(len(pairs)):
+                values = [samples[metric][i] for samples, _ in per_seed if samples[metric][i] is not None]
+                out.append(sum(values) / len(values) if values else None)
+            return out
+
+        entry = split_figures({m: per_sample_mean(m) for m in ("auc", "aiou")}, pairs, kinds)
         entry["seed_ci"] = {kind: seed_ci([fig["kinds"][kind]["auc"]["mean"] for _, fig in per_seed])
                             for kind in KINDS}
         entry["per_seed"] = [fig for _, fig in per_seed]
-        report["predictors"] = {"GEAL": entry, **report["predictors"]}
+        report["predictors"] = {args.label: entry, **report["predictors"]}
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"unseen_transfer_{args.name}")
     from geal.atomic import atomic_write

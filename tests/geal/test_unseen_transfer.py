@@ -41,8 +41,7 @@ def test_unseen_split_by_part_analogue(tmp_path):
     for name, entry in report["predictors"].items():
         counts = [entry["kinds"][kind]["auc"]["count"] for kind in script.KINDS]
         per_pair = sum(p["samples"] for p in entry["pairs"].values())
-        seeds = 2 if name == "GEAL" else 1
-        assert per_pair == seeds * report["samples"]  # GEAL pools both seeds' samples
+        assert per_pair == report["samples"]  # GEAL: each sample the mean of its two seeds
         assert 0 < sum(counts) <= per_pair and all(c > 0 for c in counts)
     geal = report["predictors"]["GEAL"]
     assert len(geal["per_seed"]) == 2 and geal["seed_ci"]["with analogue"]["count"] == 2
