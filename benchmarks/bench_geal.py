@@ -557,7 +557,9 @@ def accuracy_markdown(accuracy: dict) -> str:
             f"`{json.dumps(config['model'])}`; protocol {run.get('protocol', '?')}; seeds "
             f"{', '.join(str(s) for s in run.get('seeds', [])) or '?'}; corrupted sets: "
             f"{len(arguments.get('kinds', []))} types x {len(arguments.get('levels', []))} levels, "
-            f"{arguments.get('corrupt_samples') or 'all'} samples each.")
+            + (f"at most {arguments['corrupt_samples']} samples each (evenly spaced; the samples column "
+               f"gives the count used, all of the seen split when it is smaller)."
+               if arguments.get('corrupt_samples') else "all seen-pair samples each."))
     for metric, title in (("aiou", "aIoU"), ("auc", "AUC")):
         lines += ["", f"### {title} % per corruption type (mean over levels; GEAL: mean over seeds)", "",
                   "clean ref.: the same samples uncorrupted (the seen split where an older run did not record it).",
