@@ -27,7 +27,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
-from bench_train_step import baseline_tree  # noqa: E402  (the same old-side worktree)
+from bench_train_step import baseline_tree, cpu_model  # noqa: E402  (the same old-side worktree)
 
 EPOCH_LINE = re.compile(r"stage 1 epoch 1: train loss ([0-9.]+), val loss ([0-9.]+).*?, ([0-9.]+)s")
 
@@ -85,12 +85,7 @@ def main() -> int:
                       "losses": [(r["train_loss"], r["val_loss"]) for r in runs], "runs": runs}
                for side, runs in sides.items()}
     speedup = summary["old"]["median_epoch_s"] / summary["new"]["median_epoch_s"]
-    cpu = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_model()
     result = {"baseline": args.baseline, "config": args.config, "threads": args.threads, "cpu": cpu,
               "load": load, "sides": summary, "speedup": speedup,
               "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}

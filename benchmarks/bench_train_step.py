@@ -124,6 +124,15 @@ def run_side(side: str, args, pythonpath: str, config: str) -> dict:
     return result
 
 
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo, else what `platform` knows."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
 def baseline_tree(revision: str, folder: str) -> str:
     """A worktree of `revision` whose geal_splat is this checkout's (a symlink)."""
     subprocess.run(["git", "-C", REPO, "worktree", "add", "--detach", folder, revision], check=True,
@@ -183,12 +192,7 @@ def main() -> int:
                          "median_cpu_s": statistics.median([t for r in runs for t in r["cpu_s"]]),
                          "first_losses": runs[0]["losses"][:3], "distinct_clouds": runs[0]["distinct_clouds"]}
     speedup = summary["old"]["median_step_s"] / summary["new"]["median_step_s"]
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_model()
     result = {"baseline": args.baseline, "config": args.config,
               "baseline_config": args.baseline_config or args.config, "batch_size": args.batch_size,
               "batches": args.batches, "threads": args.threads, "cpu": cpu, "load_before": load,

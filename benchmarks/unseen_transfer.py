@@ -132,8 +132,6 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=os.path.join(HERE, "results"))
     args = parser.parse_args(argv)
 
-    import torch
-
     from geal.baselines import fitted_baselines
     from geal.checkpoint import load_for_inference
     from geal.data import open_dataset
@@ -141,7 +139,6 @@ def main(argv=None) -> int:
     from geal.evaluate import evaluate_model, evaluate_predictor
     from geal.metrics import seed_ci
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     test = open_dataset(args.data, "test", setting="unseen", training=False)
     if len(test) == 0:
         raise SystemExit(f"--data {args.data}: no unseen test samples (is it a geal-synth folder in LASO format?)")
