@@ -4,25 +4,14 @@ baselines are scored on the same samples, the question-conditioning figures are 
 corrupted sets are evenly spread samples with a clean reference on the same samples, and a rerun
 reuses the finished trainings. Tiny model, one optimisation step per stage, two seeds, 2 x 1
 corrupted sets of 4 samples."""
-import importlib.util
 import json
-import os
 
 import pytest
 
+from script_loader import load_script
 from tiny_checkpoint import TINY_MODEL
 
-BENCH = os.path.join(os.path.dirname(__file__), "..", "..", "benchmarks", "bench_geal.py")
-
-
-def _load_bench():
-    spec = importlib.util.spec_from_file_location("bench_geal", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-bench = _load_bench()
+bench = load_script("benchmarks/bench_geal.py")
 
 
 def test_sample_ci_resamples_samples_averaged_over_runs():

@@ -1,15 +1,12 @@
 """tests/suite_summary.py: the per-suite summary line run_tests.sh prints, read from real pytest runs."""
-import importlib.util
-import os
 import subprocess
 import sys
 
 import pytest
 
-_PATH = os.path.join(os.path.dirname(__file__), "..", "suite_summary.py")
-_spec = importlib.util.spec_from_file_location("suite_summary", _PATH)
-suite_summary = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(suite_summary)
+from script_loader import load_script
+
+suite_summary = load_script("tests/suite_summary.py")
 
 
 def _run_pytest(folder, body: str, *extra):

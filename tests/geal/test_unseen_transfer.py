@@ -1,21 +1,13 @@
 """benchmarks/unseen_transfer.py: the unseen split scored apart for pairs whose part training
 teaches (an analogue) and pairs it cannot (issue 10), for GEAL checkpoints and every baseline."""
-import importlib.util
 import json
 import os
 
 import pytest
 
+from script_loader import load_script
 from tiny_checkpoint import write_tiny_checkpoint
 
-SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "benchmarks", "unseen_transfer.py")
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("unseen_transfer", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -24,7 +16,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def test_unseen_split_by_part_analogue(tmp_path):
     from geal.data.synth import generate
 
-    script = _load()
+    script = load_script("benchmarks/unseen_transfer.py")
     data = generate(str(tmp_path / "synth"), num_objects=57, seed=0, fmt="laso", progress=False)
     checkpoints = []
     for s in (0, 1):
