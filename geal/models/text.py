@@ -112,10 +112,13 @@ class TextEncoder(nn.Module):
             {text: valid-token features [L, H] on the CPU}
         """
         rows = self.BATCH_ROWS
+        unique = list(dict.fromkeys(texts))
+        if not unique:
+            return {}
         by_length: "OrderedDict[int, list[str]]" = OrderedDict()
-        for t in dict.fromkeys(texts):
-            ids = self.tokenizer(t, truncation=True, max_length=self.max_tokens)["input_ids"]
-            by_length.setdefault(len(ids), []).append(t)
+        ids = self.tokenizer(unique, truncation=True, max_length=self.max_tokens)["input_ids"]  # unpadded
+        for t, row in zip(unique, ids):
+            by_length.setdefault(len(row), []).append(t)
         out = {}
         with torch.no_grad():
             for group in by_length.values():
