@@ -104,6 +104,16 @@ def test_absgrad_is_abs_grad_on_a_single_pixel():
     torch.testing.assert_close(ab, grad.abs(), rtol=1e-12, atol=0)
 
 
+def _projected_and_binned(s, width, height):
+    """One camera's projected Gaussians of scene ``s`` and their tile lists, as the raster ops take them."""
+    m2, con, dep, radii = ops.project(s["means"][None], s["quats"][None], s["scales"][None], None,
+                                      s["viewmats"][None], s["Ks"][None], width, height)
+    m2, con, dep, radii = m2[0], con[0], dep[0], radii[0].amax(-1)
+    opac = s["opacities"][None]
+    off, ids = ops.intersect_tiles(m2, con, opac, dep, radii, width, height)
+    return m2, con, dep, opac, off, ids
+
+
 def test_absgrad_false_sets_no_attribute():
     scene = make_scene(n=12, n_cams=2, seed=4)
     for packed in (False, True):
@@ -112,11 +122,7 @@ def test_absgrad_false_sets_no_attribute():
         assert not hasattr(meta["means2d"], "absgrad")
     # The op computes nothing (an empty tensor) unless asked.
     s = make_scene(n=12, n_cams=1, seed=4)
-    m2, con, dep, radii = ops.project(s["means"][None], s["quats"][None], s["scales"][None], None,
-                                      s["viewmats"][None], s["Ks"][None], 20, 16)
-    m2, con, dep, radii = m2[0], con[0], dep[0], radii[0].amax(-1)
-    opac = s["opacities"][None]
-    off, ids = ops.intersect_tiles(m2, con, opac, dep, radii, 20, 16)
+    m2, con, dep, opac, off, ids = _projected_and_binned(s, 20, 16)
     col = s["colors"][None]
     v = torch.randn(1, 16, 20, 3, dtype=torch.float64)
     va = torch.randn(1, 16, 20, 1, dtype=torch.float64)
@@ -131,11 +137,7 @@ def test_absgrad_false_sets_no_attribute():
 
 def test_absgrad_op_opcheck():
     s = make_scene(n=12, n_cams=1, seed=6)
-    m2, con, dep, radii = ops.project(s["means"][None], s["quats"][None], s["scales"][None], None,
-                                      s["viewmats"][None], s["Ks"][None], 20, 16)
-    m2, con, dep, radii = m2[0], con[0], dep[0], radii[0].amax(-1)
-    opac = s["opacities"][None]
-    off, ids = ops.intersect_tiles(m2, con, opac, dep, radii, 20, 16)
+    m2, con, dep, opac, off, ids = _projected_and_binned(s, 20, 16)
     v = torch.randn(1, 16, 20, 4, dtype=torch.float64)
     va = torch.randn(1, 16, 20, 1, dtype=torch.float64)
     torch.library.opcheck(OPS.rasterize_to_pixels_backward,
