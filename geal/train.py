@@ -568,12 +568,15 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
     from tqdm import tqdm
 
     from geal import config as config_module
+    from geal.allocator import keep_freed_memory
     from geal.data import open_dataset
+    from geal.data.synth import SYNTH_CLASSES
     from geal.models import GEAL
 
     if stage not in (1, 2):
         raise ValueError(f"--stage: expected 1 or 2, got {stage!r}")
     stage_cfg = run_config.stage(stage)
+    keep_freed_memory()  # the step's 32 MiB activations reuse their pages (geal/allocator.py)
     info = setup_distributed()
     say = log if info.is_main else (lambda message: None)
     folder = stage_dir(out_dir, stage)
@@ -591,8 +594,8 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
             val_set = open_dataset(root, "val", setting=setting, training=False, seed=run_config.seed)
         except ValueError as error:
             raise ValueError(f"{root!r}: no validation samples ({error}); model selection needs the validation "
-                             f"split (geal-synth puts the 3rd instance of each of its 19 classes in validation: "
-                             f"generate at least 57 objects)") from error
+                             f"split (geal-synth puts the 3rd instance of each of its {len(SYNTH_CLASSES)} classes in "
+                             f"validation: generate at least {3 * len(SYNTH_CLASSES)} objects)") from error
         if len(train_set) == 0:
             raise ValueError(f"{root!r}: the training split ({setting}) is empty")
 

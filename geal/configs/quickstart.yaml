@@ -23,7 +23,7 @@ model:
 data:
   root: null
   setting: seen
-  # 8 instances of each of the 19 geal-synth classes. Data was what the model lacked: the 3D-only model
+  # 6-7 instances of each of the 23 geal-synth classes. Data was what the model lacked: the 3D-only model
   # on 152 objects (24 epochs) reads its question (correlation -0.01, own-question lead +29) and beats
   # the height-profile prior (test AUC 78.6 vs 76.6); on 76 objects (36 epochs) it reached 67.6 vs 72.9.
   synth_objects: 152
