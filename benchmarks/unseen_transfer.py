@@ -1,9 +1,9 @@
 """Unseen pairs split by whether training teaches their part (issue 10: explain the unseen figures).
 
 geal-synth's LASO-Unseen split holds two kinds of pairs (geal.data.synth.trained_part_analogues):
-- *with an analogue*: a trained pair of the same affordance is carried by a part of the same name
-  (mug/grasp = the handle, trained on knife/grasp and bag/grasp handles): learnable from shape and
-  the affordance word;
+- *with an analogue*: a trained pair of the same affordance is carried by a part of the same role
+  (mug/grasp = the handle, trained on knife/grasp and bag/grasp handles; door/open = the handle,
+  trained on the appliances' door handles): learnable from shape and the affordance word;
 - *without*: no trained pair of that affordance uses that part (hat/grasp = the brim; chair/support
   = the backrest, while the only trained "support" is a table top): no model can learn them from
   this training split, only guess from priors.
@@ -69,7 +69,8 @@ def markdown(report: dict) -> str:
     lines = [f"# Unseen pairs with and without a trained part analogue ({report['name']})", "",
              f"Data `{report['data']}`, {report['samples']} unseen test samples; GEAL: {len(report['checkpoints'])} "
              f"checkpoint(s) (one per seed). An analogue is a trained pair of the same affordance carried by a "
-             f"part of the same name (geal.data.synth.trained_part_analogues).", "",
+             f"part of the same role: the same name, or names that geal.data.synth.labels.PART_ROLES equates "
+             f"(trained_part_analogues).", "",
              "| predictor | kind | samples | AUC % (95% CI over seeds) | AUC % (95% bootstrap over samples) | aIoU % |",
              "|---|---|---:|---|---|---:|"]
     for name, entry in report["predictors"].items():

@@ -170,5 +170,8 @@ def test_trained_part_analogues_of_held_out_pairs():
     assert trained_part_analogues("keyboard", "press") == ["laptop"]
     assert trained_part_analogues("chair", "support") == []  # the backrest; the table's top is trained
     assert "mug" not in trained_part_analogues("bowl", "contain")  # mug/contain is held out
+    # one role under two names: the door's "handle" and the appliances' "door_handle"/"drawer_handle"
+    assert trained_part_analogues("door", "open") == ["dishwasher", "refrigerator", "storagefurniture"]
+    assert trained_part_analogues("display", "display") == ["clock"]  # screen and dial: a display face
     with pytest.raises(KeyError, match="not a geal-synth pair"):
         trained_part_analogues("mug", "cut")

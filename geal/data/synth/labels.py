@@ -39,6 +39,20 @@ AFFORDANCE_PARTS = {
     "clock": {"display": ("dial", "hands")},
 }
 
+# Parts that play one role under different names in different classes: a door's handle and a
+# fridge's door handle are both the grip that opens a door; a microwave's cavity and a bowl's interior
+# both hold the contents; a clock's dial and a monitor's screen are both the flat face that shows
+# something. Names not listed are their own role.
+PART_ROLES = {"door_handle": "handle", "drawer_handle": "handle",
+              "cavity": "interior",
+              "screen": "display_face", "dial": "display_face"}
+
+
+def part_role(part: str) -> str:
+    """The role of a geal-synth part name (itself unless PART_ROLES says otherwise)."""
+    return PART_ROLES.get(part, part)
+
+
 SIGMA_FRACTION = 0.06  # label fall-off s, as a fraction of the object's radius
 # Small controls on big objects (a door handle is 0.5 % of a door's area) get a wider fall-off, the
 # way annotators mark the region around a handle, not the handle alone.
@@ -89,11 +103,12 @@ def soft_scores(points, normals, part_names, point_part, parts, sigma_fraction=S
 
 def trained_part_analogues(object_class: str, affordance: str, held_out=None) -> list:
     """The classes that teach a held-out pair's part: those whose *trained* pair of the same
-    affordance is carried by a part of the same name (mug/grasp "handle" <- knife/grasp "handle").
+    affordance is carried by a part of the same role (mug/grasp "handle" <- knife/grasp "handle";
+    door/open "handle" <- refrigerator/open "door_handle"; see PART_ROLES).
 
-    A part of one name plays one role in every class (a handle, a rim, an interior), and is often
-    built from the same primitive (the mug's and the bag's handles are both torus arcs), so a
-    held-out pair with an analogue can be learned from shape plus the affordance word. One without
+    A part of one role is the same kind of thing in every class (a handle, a rim, an interior), and
+    is often built from the same primitive (the mug's and the bag's handles are both torus arcs), so
+    a held-out pair with an analogue can be learned from shape plus the affordance word. One without
     cannot, whatever the model: hat/grasp is the brim, while every trained "grasp" is a handle, a
     neck or a spout; chair/support is the backrest, while the only trained "support" is a table top.
     The unseen split mixes both kinds, and a mean over it hides which is which.
@@ -112,7 +127,7 @@ def trained_part_analogues(object_class: str, affordance: str, held_out=None) ->
         from geal.data.constants import LASO_UNSEEN_PAIRS as held_out
     if affordance not in AFFORDANCE_PARTS.get(object_class, {}):
         raise KeyError(f"({object_class!r}, {affordance!r}) is not a geal-synth pair")
-    parts = set(AFFORDANCE_PARTS[object_class][affordance])
+    roles = {part_role(part) for part in AFFORDANCE_PARTS[object_class][affordance]}
     return sorted(other for other, table in AFFORDANCE_PARTS.items()
                   if other != object_class and (other, affordance) not in held_out
-                  and parts & set(table.get(affordance, ())))
+                  and roles & {part_role(part) for part in table.get(affordance, ())})
