@@ -39,7 +39,11 @@ def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Ten
     b_q, _, b_v = attention.in_proj_bias.chunk(3)
     q = F.linear(queries, w_q, b_q).reshape(B, T, H, dh) * dh ** -0.5
     q_mem = torch.einsum("bthe,hed->bhtd", q, w_k.reshape(H, dh, D))  # queries in memory space
-    weights = torch.softmax(q_mem.reshape(B, H * T, D) @ memory.transpose(1, 2), dim=-1)  # [B, H*T, N]
+    # memory @ q^T rather than q @ memory^T: the gradient for memory then comes out [B, N, D] like
+    # memory's others (a transposed one made autograd's sum of them a strided copy of 8 x 2048 x 512);
+    # the scores are made [B, H*T, N] contiguous again for the softmax and dropout (same mask layout)
+    scores = (memory @ q_mem.reshape(B, H * T, D).transpose(1, 2)).transpose(1, 2).contiguous()
+    weights = torch.softmax(scores, dim=-1)  # [B, H*T, N]
     if attention.training and attention.dropout > 0:
         weights = F.dropout(weights, attention.dropout)
     pooled = (weights @ memory).reshape(B, H, T, D)  # attention-weighted memory per head
@@ -114,4 +118,6 @@ class DynamicKernelDecoder(nn.Module):
             if sentence is None:
                 raise ValueError("this decoder has a sentence kernel: pass sentence [B, D]")
             kernel = self.kernel_norm(kernel + self.sentence_kernel(sentence))
-        return torch.einsum("bd,bmd->bm", kernel, visual) * self.scale
+        # visual @ kernel, not kernel @ visual^T (what einsum picks): the gradient for visual then has
+        # visual's [B, M, D] layout and adds to its other gradients without a strided copy
+        return torch.bmm(visual, kernel[:, :, None])[..., 0] * self.scale
