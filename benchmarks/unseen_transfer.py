@@ -7,7 +7,11 @@ geal-synth's LASO-Unseen split holds two kinds of pairs (geal.data.synth.trained
 - *without*: no trained pair of that affordance uses that part (hat/grasp = the brim; chair/support
   = the backrest, while the only trained "support" is a table top): no model can learn them from
   this training split, only guess from priors.
-A mean over the unseen split mixes the two. This script scores GEAL checkpoints (one per seed) and
+A mean over the unseen split mixes the two. A second split asks whether the class itself is new:
+a *novel class* has every pair held out (mug, vase, scissors, display, keyboard: training never shows
+it), a *known class* was trained on its other affordances. For the held-out pairs of known classes,
+the GEAL maps are also scored against the masks of the object's trained affordances: a map that
+matches one of those better than its own answered a question it was trained on, not the one asked. This script scores GEAL checkpoints (one per seed) and
 the question-blind baselines on the same unseen test samples and reports both kinds apart: means
 over seeds with a 95% Student-t CI, and a 95% bootstrap CI over samples, per pair too.
 
@@ -27,6 +31,18 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 KINDS = ("with analogue", "without analogue")
+# The second split: a held-out pair on a class that training never shows (every pair of mug, vase,
+# scissors, display and keyboard is held out), or a new affordance of a class trained on others.
+CLASS_KINDS = ("novel class", "known class")
+
+
+def novel_classes(held_out=None) -> set:
+    """Classes all of whose geal-synth pairs are held out: training never shows them."""
+    from geal.data.constants import LASO_UNSEEN_PAIRS
+    from geal.data.synth import AFFORDANCE_PARTS
+
+    held_out = LASO_UNSEEN_PAIRS if held_out is None else held_out
+    return {c for c, table in AFFORDANCE_PARTS.items() if all((c, a) in held_out for a in table)}
 
 
 def sample_pairs(dataset) -> list:
@@ -34,24 +50,86 @@ def sample_pairs(dataset) -> list:
     return [(entry[1], entry[2]) for entry in dataset.entries]
 
 
-def split_figures(samples: dict, pairs: list, kinds: list) -> dict:
-    """Per-sample AUC / aIoU of one predictor summarised per kind and per pair.
+def split_figures(samples: dict, pairs: list, kinds: list, class_kinds: list) -> dict:
+    """Per-sample AUC / aIoU of one predictor summarised per kind (analogue or not), per class kind
+    (novel or known class) and per pair.
 
     Returns:
-        {"kinds": {kind: {"auc": ci, "aiou": ci}}, "pairs": {"class/affordance": {"auc": mean, ...}}}
-        with ci from geal.metrics.bootstrap_ci (mean, low, high, count).
+        {"kinds": {kind: {"auc": ci, "aiou": ci}}, "class_kinds": {...the same...},
+        "pairs": {"class/affordance": {"auc": mean, ...}}} with ci from geal.metrics.bootstrap_ci
+        (mean, low, high, count).
     """
     from geal.metrics import bootstrap_ci
 
-    out = {"kinds": {}, "pairs": {}}
-    for kind in KINDS:
-        rows = [i for i, k in enumerate(kinds) if k == kind]
-        out["kinds"][kind] = {m: bootstrap_ci([samples[m][i] for i in rows]) for m in ("auc", "aiou")}
+    out = {"kinds": {}, "class_kinds": {}, "pairs": {}}
+    for key, labels, names in (("kinds", kinds, KINDS), ("class_kinds", class_kinds, CLASS_KINDS)):
+        for kind in names:
+            rows = [i for i, k in enumerate(labels) if k == kind]
+            out[key][kind] = {m: bootstrap_ci([samples[m][i] for i in rows]) for m in ("auc", "aiou")}
     for pair in sorted(set(pairs)):
         rows = [i for i, p in enumerate(pairs) if p == pair]
         out["pairs"]["/".join(pair)] = {m: bootstrap_ci([samples[m][i] for i in rows])["mean"]
                                         for m in ("auc", "aiou")}
         out["pairs"]["/".join(pair)]["samples"] = len(rows)
+    return out
+
+
+def trained_masks(seen_test, held_out) -> dict:
+    """{shape_id: {affordance: mask}} of the *trained* pairs' masks of every test object."""
+    out: dict = {}
+    for shape_id, object_class, affordance, mask in seen_test.entries:
+        if (object_class, affordance) not in held_out:
+            out.setdefault(shape_id, {})[affordance] = mask
+    return out
+
+
+def lit_instead(model, test, masks_by_shape: dict) -> list:
+    """For each held-out test sample: does the model's map find the held-out part, or the part of one
+    of the object's *trained* affordances?
+
+    Returns:
+        per sample {"own": AUC against its own mask, "trained": the highest AUC against a trained
+        pair's mask of the same object (None if the class has no trained pair), "which": that
+        affordance}.
+    """
+    import torch
+
+    from geal.evaluate import predict_batch
+    from geal.metrics import sample_metrics
+
+    model.eval()
+    rows = []
+    with torch.no_grad():
+        for index in range(len(test)):
+            sample = test[index]
+            pred = predict_batch(model, sample["points"][None], [sample["question"]], [sample["object_class"]])[0]
+            own = sample_metrics(pred, sample["mask"])["auc"]
+            best, which = None, None
+            for affordance, mask in sorted(masks_by_shape.get(sample["shape_id"], {}).items()):
+                auc = sample_metrics(pred, mask)["auc"]
+                if auc is not None and (best is None or auc > best):
+                    best, which = auc, affordance
+            rows.append({"own": own, "trained": best, "which": which})
+    return rows
+
+
+def summarize_lit_instead(per_seed: list, pairs: list) -> dict:
+    """Per held-out pair, over seeds and samples: mean own-mask AUC, mean best trained-mask AUC, the
+    share of samples whose map matches a trained pair's mask better than its own, and the trained
+    affordance matched most often."""
+    from collections import Counter
+
+    out = {}
+    for pair in sorted(set(pairs)):
+        rows = [seed[i] for seed in per_seed for i, p in enumerate(pairs) if p == pair]
+        rows = [r for r in rows if r["own"] is not None and r["trained"] is not None]
+        if not rows:
+            continue
+        out["/".join(pair)] = {
+            "own": sum(r["own"] for r in rows) / len(rows),
+            "trained": sum(r["trained"] for r in rows) / len(rows),
+            "share_trained_better": sum(r["trained"] > r["own"] for r in rows) / len(rows),
+            "which": Counter(r["which"] for r in rows).most_common(1)[0][0], "rows": len(rows)}
     return out
 
 
@@ -73,12 +151,18 @@ def markdown(report: dict) -> str:
              f"(trained_part_analogues).", "",
              "| predictor | kind | samples | AUC % (95% CI over seeds) | AUC % (95% bootstrap over samples) | aIoU % |",
              "|---|---|---:|---|---|---:|"]
-    for name, entry in report["predictors"].items():
-        for kind in KINDS:
-            figures = entry["kinds"][kind]
-            seeds = entry.get("seed_ci", {}).get(kind)
-            lines.append(f"| {name} | {kind} | {figures['auc']['count']} | "
-                         f"{_ci(seeds) if seeds else '–'} | {_ci(figures['auc'])} | {_pct(figures['aiou']['mean'])} |")
+    for key, names in (("kinds", KINDS), ("class_kinds", CLASS_KINDS)):
+        if key == "class_kinds":
+            lines += ["", f"By class: a *novel class* has every pair held out ({', '.join(report['novel_classes'])}), "
+                      "so training never shows it; a *known class* was trained on its other affordances.", "",
+                      "| predictor | class | samples | AUC % (95% CI over seeds) | AUC % (95% bootstrap over samples) "
+                      "| aIoU % |", "|---|---|---:|---|---|---:|"]
+        for name, entry in report["predictors"].items():
+            for kind in names:
+                figures = entry[key][kind]
+                seeds = entry.get("seed_ci", {}).get(kind)
+                lines.append(f"| {name} | {kind} | {figures['auc']['count']} | "
+                             f"{_ci(seeds) if seeds else '–'} | {_ci(figures['auc'])} | {_pct(figures['aiou']['mean'])} |")
     lines += ["", "Per pair (AUC %; checkpoints: mean over seeds):", "",
               "| pair | analogues in training | samples | " + " | ".join(report["predictors"]) + " |",
               "|---|---|---:|" + "---:|" * len(report["predictors"])]
@@ -89,6 +173,20 @@ def markdown(report: dict) -> str:
         cells = [_pct(entry["pairs"][pair]["auc"]) for entry in report["predictors"].values()]
         lines.append(f"| {pair} | {', '.join(analogues) or '—'} | {any_entry['pairs'][pair]['samples']} | "
                      + " | ".join(cells) + " |")
+    lit = report.get("lit_instead")
+    if lit:
+        share = report["lit_instead_share"]
+        lines += ["", f"### What the model lights on a held-out pair ({report['lit_instead_label']})", "",
+                  "The same map scored against the masks of the object's *trained* affordances (the best of them): "
+                  "where that AUC is higher than against the held-out pair's own mask, the model answered a question "
+                  f"it was trained on instead of the one asked. Over all held-out samples of classes with a trained "
+                  f"pair and all checkpoints: **{100 * share:.0f}%** of maps match a trained pair's part better than "
+                  "their own.", "",
+                  "| pair | AUC vs own mask | AUC vs best trained-pair mask | share matching a trained pair better | "
+                  "trained affordance it matches |", "|---|---:|---:|---:|---|"]
+        for pair, row in sorted(lit.items(), key=lambda kv: -kv[1]["share_trained_better"]):
+            lines.append(f"| {pair} | {_pct(row['own'])} | {_pct(row['trained'])} | "
+                         f"{100 * row['share_trained_better']:.0f}% | {row['which']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -136,6 +234,7 @@ def main(argv=None) -> int:
     from geal.baselines import fitted_baselines
     from geal.checkpoint import load_for_inference
     from geal.data import open_dataset
+    from geal.data.constants import LASO_UNSEEN_PAIRS
     from geal.data.synth import trained_part_analogues
     from geal.evaluate import evaluate_model, evaluate_predictor
     from geal.metrics import seed_ci
@@ -146,19 +245,29 @@ def main(argv=None) -> int:
     pairs = sample_pairs(test)
     analogues = {"/".join(p): trained_part_analogues(*p) for p in sorted(set(pairs))}
     kinds = [KINDS[0] if analogues["/".join(p)] else KINDS[1] for p in pairs]
+    novel = novel_classes()
+    class_kinds = [CLASS_KINDS[0] if p[0] in novel else CLASS_KINDS[1] for p in pairs]
     report = {"name": args.name, "data": os.path.abspath(args.data), "samples": len(test),
               "checkpoints": [os.path.abspath(c) for c in args.checkpoints], "analogues": analogues,
+              "novel_classes": sorted(novel),
               "predictors": {}}
     train = open_dataset(args.data, "train", setting="unseen", training=False)
     for name, predictor in fitted_baselines(train).items():
         result = evaluate_predictor(predictor, test, progress=False, desc=name, return_samples=True)
-        report["predictors"][name] = split_figures(result["samples"], pairs, kinds)
-    per_seed = []
+        report["predictors"][name] = split_figures(result["samples"], pairs, kinds, class_kinds)
+    per_seed, lit = [], []
+    masks_by_shape = trained_masks(open_dataset(args.data, "test", setting="seen", training=False), LASO_UNSEEN_PAIRS)
     for path in args.checkpoints:
         model, _ = load_for_inference(path)
         result = evaluate_model(model, test, progress=True, desc=os.path.basename(os.path.dirname(os.path.dirname(path))),
                                 return_samples=True)
-        per_seed.append((result["samples"], split_figures(result["samples"], pairs, kinds)))
+        per_seed.append((result["samples"], split_figures(result["samples"], pairs, kinds, class_kinds)))
+        lit.append(lit_instead(model, test, masks_by_shape))
+    if lit:
+        report["lit_instead"] = summarize_lit_instead(lit, pairs)
+        rows = [r for seed in lit for r in seed if r["own"] is not None and r["trained"] is not None]
+        report["lit_instead_share"] = sum(r["trained"] > r["own"] for r in rows) / max(1, len(rows))
+        report["lit_instead_label"] = args.label
     if per_seed:
         # The bootstrap resamples samples, each the mean of its seeds' values (as bench_geal's
         # sample_ci: pooling the seeds would count each sample several times); the seed CI is over
@@ -170,9 +279,9 @@ def main(argv=None) -> int:
                 out.append(sum(values) / len(values) if values else None)
             return out
 
-        entry = split_figures({m: per_sample_mean(m) for m in ("auc", "aiou")}, pairs, kinds)
-        entry["seed_ci"] = {kind: seed_ci([fig["kinds"][kind]["auc"]["mean"] for _, fig in per_seed])
-                            for kind in KINDS}
+        entry = split_figures({m: per_sample_mean(m) for m in ("auc", "aiou")}, pairs, kinds, class_kinds)
+        entry["seed_ci"] = {kind: seed_ci([fig[key][kind]["auc"]["mean"] for _, fig in per_seed])
+                            for key, names in (("kinds", KINDS), ("class_kinds", CLASS_KINDS)) for kind in names}
         entry["per_seed"] = [fig for _, fig in per_seed]
         report["predictors"] = {args.label: entry, **report["predictors"]}
     os.makedirs(args.out, exist_ok=True)

@@ -40,3 +40,28 @@ def test_unseen_split_by_part_analogue(tmp_path):
     # two different initialisations give different means, so the seed interval has a width
     low, high = geal["seed_ci"]["with analogue"]["low"], geal["seed_ci"]["with analogue"]["high"]
     assert low < high
+    # the second split: held-out pairs of classes training never shows, and of classes it does
+    assert set(report["novel_classes"]) == {"display", "keyboard", "mug", "scissors", "vase"}
+    for entry in report["predictors"].values():
+        counts = [entry["class_kinds"][kind]["auc"]["count"] for kind in script.CLASS_KINDS]
+        assert all(c > 0 for c in counts) and sum(counts) <= report["samples"]
+    assert geal["seed_ci"]["novel class"]["count"] == 2
+    # what the maps of held-out pairs of known classes match: only known classes appear, each row
+    # names one of that class's trained affordances
+    from geal.data.constants import LASO_UNSEEN_PAIRS
+    from geal.data.synth import AFFORDANCE_PARTS
+
+    lit = report["lit_instead"]
+    assert lit and 0.0 <= report["lit_instead_share"] <= 1.0
+    for pair, row in lit.items():
+        object_class, affordance = pair.split("/")
+        assert object_class not in report["novel_classes"]
+        assert row["which"] in AFFORDANCE_PARTS[object_class] and (object_class, row["which"]) not in LASO_UNSEEN_PAIRS
+        assert 0.0 <= row["share_trained_better"] <= 1.0 and row["rows"] > 0
+    assert "### What the model lights on a held-out pair" in (out / "unseen_transfer_t.md").read_text()
+
+
+def test_novel_classes_are_those_with_every_pair_held_out():
+    script = load_script("benchmarks/unseen_transfer.py")
+    assert script.novel_classes(held_out={("bowl", "contain"), ("bowl", "pour"), ("bowl", "wrapgrasp"),
+                                          ("mug", "grasp")}) == {"bowl"}
