@@ -239,10 +239,10 @@ def main() -> int:
             json.dump({"data": os.path.join(tmp, "data"), "batches": batch_plan(dataset, run_config, args),
                        "weights": os.path.join(tmp, "initial_weights.pt")}, f)
         old_root = baseline_tree(args.baseline, os.path.join(tmp, "tree"))
+        old_path = os.pathsep.join(p for p in (args.baseline_path, old_root) if p)
         try:
             sides = {"new": [], "old": []}
             for repeat in range(args.repeats):
-                old_path = os.pathsep.join(p for p in (args.baseline_path, old_root) if p)
                 for side, path, config in (("new", REPO, args.config),
                                            ("old", old_path, args.baseline_config or args.config)):
                     print(f"repeat {repeat + 1}/{args.repeats}: {side} ...", flush=True)

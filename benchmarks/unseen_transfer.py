@@ -83,42 +83,44 @@ def trained_masks(seen_test, held_out) -> dict:
     return out
 
 
-def lit_instead(model, test, masks_by_shape: dict) -> list:
+def lit_instead(preds: list, own_aucs: list, test, masks_by_shape: dict) -> list:
     """For each held-out test sample: does the model's map find the held-out part, or the part of one
     of the object's *trained* affordances?
+
+    Args:
+        preds: the model's score map of each sample of ``test``, in order (as it was evaluated).
+        own_aucs: each map's AUC against its own mask (geal.metrics' per-sample "auc").
 
     Returns:
         per sample {"own": AUC against its own mask, "trained": the highest AUC against a trained
         pair's mask of the same object (None if the class has no trained pair), "which": that
         affordance}.
     """
-    import torch
-
-    from geal.evaluate import predict_batch
     from geal.metrics import sample_metrics
 
-    model.eval()
     rows = []
-    with torch.no_grad():
-        for index in range(len(test)):
-            sample = test[index]
-            pred = predict_batch(model, sample["points"][None], [sample["question"]], [sample["object_class"]])[0]
-            own = sample_metrics(pred, sample["mask"])["auc"]
-            best, which = None, None
-            for affordance, mask in sorted(masks_by_shape.get(sample["shape_id"], {}).items()):
-                auc = sample_metrics(pred, mask)["auc"]
-                if auc is not None and (best is None or auc > best):
-                    best, which = auc, affordance
-            rows.append({"own": own, "trained": best, "which": which})
+    for (shape_id, _, _, _), pred, own in zip(test.entries, preds, own_aucs):
+        best, which = None, None
+        for affordance, mask in sorted(masks_by_shape.get(shape_id, {}).items()):
+            auc = sample_metrics(pred, mask)["auc"]
+            if auc is not None and (best is None or auc > best):
+                best, which = auc, affordance
+        rows.append({"own": own, "trained": best, "which": which})
     return rows
 
 
-def summarize_lit_instead(per_seed: list, pairs: list) -> dict:
+def summarize_lit_instead(per_seed: list, pairs: list) -> tuple:
     """Per held-out pair, over seeds and samples: mean own-mask AUC, mean best trained-mask AUC, the
     share of samples whose map matches a trained pair's mask better than its own, and the trained
-    affordance matched most often."""
+    affordance matched most often; and that share over every sample that has both AUCs.
+
+    Returns:
+        ({"class/affordance": {...}}, overall share)
+    """
     from collections import Counter
 
+    scored = [r for seed in per_seed for r in seed if r["own"] is not None and r["trained"] is not None]
+    share = sum(r["trained"] > r["own"] for r in scored) / max(1, len(scored))
     out = {}
     for pair in sorted(set(pairs)):
         rows = [seed[i] for seed in per_seed for i, p in enumerate(pairs) if p == pair]
@@ -130,7 +132,7 @@ def summarize_lit_instead(per_seed: list, pairs: list) -> dict:
             "trained": sum(r["trained"] for r in rows) / len(rows),
             "share_trained_better": sum(r["trained"] > r["own"] for r in rows) / len(rows),
             "which": Counter(r["which"] for r in rows).most_common(1)[0][0], "rows": len(rows)}
-    return out
+    return out, share
 
 
 def _pct(value) -> str:
@@ -236,7 +238,7 @@ def main(argv=None) -> int:
     from geal.data import open_dataset
     from geal.data.constants import LASO_UNSEEN_PAIRS
     from geal.data.synth import trained_part_analogues
-    from geal.evaluate import evaluate_model, evaluate_predictor
+    from geal.evaluate import evaluate_predictor, predict_batch
     from geal.metrics import seed_ci
 
     test = open_dataset(args.data, "test", setting="unseen", training=False)
@@ -259,14 +261,20 @@ def main(argv=None) -> int:
     masks_by_shape = trained_masks(open_dataset(args.data, "test", setting="seen", training=False), LASO_UNSEEN_PAIRS)
     for path in args.checkpoints:
         model, _ = load_for_inference(path)
-        result = evaluate_model(model, test, progress=True, desc=os.path.basename(os.path.dirname(os.path.dirname(path))),
-                                return_samples=True)
+        model.eval()
+        maps = []  # the maps the evaluation scores, kept for the trained-pair check
+
+        def predict(points, questions, object_classes, _affordances, _model=model, _maps=maps):
+            scores = predict_batch(_model, points, questions, object_classes)
+            _maps.extend(scores)
+            return scores
+
+        result = evaluate_predictor(predict, test, progress=True, return_samples=True,
+                                    desc=os.path.basename(os.path.dirname(os.path.dirname(path))))
         per_seed.append((result["samples"], split_figures(result["samples"], pairs, kinds, class_kinds)))
-        lit.append(lit_instead(model, test, masks_by_shape))
+        lit.append(lit_instead(maps, result["samples"]["auc"], test, masks_by_shape))
     if lit:
-        report["lit_instead"] = summarize_lit_instead(lit, pairs)
-        rows = [r for seed in lit for r in seed if r["own"] is not None and r["trained"] is not None]
-        report["lit_instead_share"] = sum(r["trained"] > r["own"] for r in rows) / max(1, len(rows))
+        report["lit_instead"], report["lit_instead_share"] = summarize_lit_instead(lit, pairs)
         report["lit_instead_label"] = args.label
     if per_seed:
         # The bootstrap resamples samples, each the mean of its seeds' values (as bench_geal's
