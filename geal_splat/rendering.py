@@ -94,22 +94,50 @@ def antialias_compensation(conics: Tensor, eps2d: float) -> Tensor:
                        torch.zeros_like(ratio))
 
 
-_LAZY_KEYS = ("isect_ids", "flatten_ids", "tiles_per_gauss", "isect_offsets")
-
-
 class _Meta(dict):
-    """The meta dict; gsplat's intersection keys (isect_ids, flatten_ids, tiles_per_gauss,
-    isect_offsets) are computed on first access, so renders that never read them do not pay for them."""
+    """The meta dict. Groups of entries that most renders never read are computed on first access
+    (any of a group's keys computes the whole group): gsplat's intersection keys (isect_ids,
+    flatten_ids, tiles_per_gauss, isect_offsets) and, when packed, the per-pair rows (batch_ids,
+    camera_ids, gaussian_ids, radii, depths, conics, opacities). On 20,000 Gaussians those cost
+    about 1 ms per render (int64 divisions, gathers) against 10 ms for the whole fwd+bwd.
 
-    def __init__(self, lazy, **kw):
-        super().__init__(**kw)
-        self._lazy = lazy
+    A group is computed with the autograd mode of the render (conics read later under no_grad still
+    carry their gradient), and the dict behaves as if every entry were present: ``in``, iteration,
+    ``keys``, ``items``, ``values``, ``len``, ``get`` and ``dict(meta)`` see the lazy keys too.
+    """
+
+    def __init__(self, lazy_groups, **entries):
+        super().__init__(**entries)
+        self._grad_enabled = torch.is_grad_enabled()
+        self._lazy = {}  # key -> the group's thunk, until computed
+        for keys, thunk in lazy_groups:
+            for key in keys:
+                self._lazy[key] = thunk
+
+    def _compute(self, key):
+        thunk = self._lazy[key]
+        with torch.set_grad_enabled(self._grad_enabled):
+            values = thunk()
+        for name in [k for k, t in self._lazy.items() if t is thunk]:
+            del self._lazy[name]
+        for name, value in values.items():
+            if not dict.__contains__(self, name):
+                dict.__setitem__(self, name, value)
 
     def __missing__(self, key):
-        if key in _LAZY_KEYS:
-            self.update(self._lazy())
+        if key in self._lazy:
+            self._compute(key)
             return dict.__getitem__(self, key)
         raise KeyError(key)
+
+    def __setitem__(self, key, value):
+        self._lazy.pop(key, None)  # an assignment replaces a lazy entry
+        dict.__setitem__(self, key, value)
+
+    def __delitem__(self, key):
+        if key in self._lazy:
+            self._compute(key)
+        dict.__delitem__(self, key)
 
     def get(self, key, default=None):
         try:
@@ -118,7 +146,47 @@ class _Meta(dict):
             return default
 
     def __contains__(self, key):
-        return dict.__contains__(self, key) or key in _LAZY_KEYS
+        return dict.__contains__(self, key) or key in self._lazy
+
+    def _materialize(self):
+        while self._lazy:
+            self._compute(next(iter(self._lazy)))
+
+    def __iter__(self):
+        return iter(list(dict.keys(self)) + [k for k in self._lazy if not dict.__contains__(self, k)])
+
+    def __len__(self):
+        return dict.__len__(self) + sum(1 for k in self._lazy if not dict.__contains__(self, k))
+
+    def keys(self):
+        self._materialize()
+        return dict.keys(self)
+
+    def items(self):
+        self._materialize()
+        return dict.items(self)
+
+    def values(self):
+        self._materialize()
+        return dict.values(self)
+
+    def copy(self):
+        self._materialize()
+        return dict(dict.items(self))
+
+    def __eq__(self, other):
+        self._materialize()
+        return dict.__eq__(self, other)
+
+    __hash__ = None
+
+    def __repr__(self):
+        self._materialize()
+        return dict.__repr__(self)
+
+    def __reduce__(self):  # pickles / deep-copies as a plain dict of every entry
+        self._materialize()
+        return (dict, (dict(dict.items(self)),))
 
 
 def _gsplat_intersections(tile_offsets, flat_ids, depths_i, N, tiles_x, tiles_y, batch, C, packed_lut):
@@ -299,10 +367,16 @@ def rasterization(
     # index_put kernels open a parallel region from 3000 elements on, and with another process on
     # the second core each region waits for it (issue 9: 80 ms instead of 3 for scene (b)).
     vis_flat = visible.reshape(I * N)
+    lazy_means2d = False
     if packed:
         pair = vis_flat.nonzero()[:, 0]  # visible (image, Gaussian) pairs in image-major order
-        meta_means2d = means2d.reshape(I * N, 2).index_select(0, pair)
-        m2d_i = torch.zeros((I * N, 2), dtype=means2d.dtype).index_copy(0, pair, meta_means2d).reshape(I, N, 2)
+        if (torch.is_grad_enabled() and means2d.requires_grad) or absgrad:
+            meta_means2d = means2d.reshape(I * N, 2).index_select(0, pair)
+            m2d_i = torch.zeros((I * N, 2), dtype=means2d.dtype).index_copy(0, pair, meta_means2d).reshape(I, N, 2)
+        else:
+            # No graph to hang a .grad on: the compositing reads the projection's means2d (culled pairs
+            # never enter a tile), and meta["means2d"] is gathered only when read.
+            m2d_i, lazy_means2d = means2d.reshape(I, N, 2), True
     else:
         meta_means2d = means2d.reshape(batch + (C, N, 2))
         m2d_i = meta_means2d.reshape(I, N, 2)
@@ -324,25 +398,43 @@ def rasterization(
     alphas = alphas.reshape(img + (1,))
     tiles_y, tiles_x = tile_offsets.shape[1], tile_offsets.shape[2]
     opa_cam = (opa.reshape(S, opa.shape[0] // S, N).expand(S, C, N)).reshape(I, N)
+    lazy_groups = []
     if packed:
-        image_ids, gaussian_ids = torch.floor_divide(pair, N), torch.remainder(pair, N)
-        batch_ids, camera_ids = torch.floor_divide(image_ids, C), torch.remainder(image_ids, C)
-        lut = torch.full((I * N,), -1, dtype=torch.int64).index_copy_(0, pair, torch.arange(pair.numel()))
-        per_pair = dict(radii=radii.reshape(I * N, 2).index_select(0, pair), means2d=meta_means2d,
+        lut_cell = []  # the packed row of each (image, Gaussian), built once for both lazy groups
+
+        def packed_lut():
+            if not lut_cell:
+                lut_cell.append(torch.full((I * N,), -1, dtype=torch.int64).index_copy_(
+                    0, pair, torch.arange(pair.numel())))
+            return lut_cell[0]
+
+        def per_pair():
+            image_ids, gaussian_ids = torch.floor_divide(pair, N), torch.remainder(pair, N)
+            return dict(batch_ids=torch.floor_divide(image_ids, C), camera_ids=torch.remainder(image_ids, C),
+                        gaussian_ids=gaussian_ids, radii=radii.reshape(I * N, 2).index_select(0, pair),
                         depths=dep_i.reshape(-1).index_select(0, pair),
                         conics=con_i.reshape(I * N, 3).index_select(0, pair),
                         opacities=opa_cam.reshape(-1).index_select(0, pair))
+
+        lazy_groups.append((("batch_ids", "camera_ids", "gaussian_ids", "radii", "depths", "conics", "opacities"),
+                            per_pair))
+        if lazy_means2d:
+            lazy_groups.append((("means2d",), lambda: {"means2d": m2d_i.reshape(I * N, 2).index_select(0, pair)}))
+        per_pair_now = {}
     else:
-        batch_ids = camera_ids = gaussian_ids = lut = None
+        packed_lut = lambda: None  # noqa: E731
         cn = batch + (C, N)
-        per_pair = dict(radii=radii.reshape(cn + (2,)), means2d=meta_means2d, depths=depths.reshape(cn),
-                        conics=conics.reshape(cn + (3,)), opacities=opa_cam.reshape(cn))
+        per_pair_now = dict(batch_ids=None, camera_ids=None, gaussian_ids=None, radii=radii.reshape(cn + (2,)),
+                            depths=depths.reshape(cn), conics=conics.reshape(cn + (3,)),
+                            opacities=opa_cam.reshape(cn))
+    lazy_groups.append((("isect_ids", "flatten_ids", "tiles_per_gauss", "isect_offsets"),
+                        lambda: _gsplat_intersections(tile_offsets, flat_ids, dep_i, N, tiles_x, tiles_y, batch, C,
+                                                      packed_lut())))
+    if not lazy_means2d:
+        per_pair_now["means2d"] = meta_means2d
     meta = _Meta(
-        lambda: _gsplat_intersections(tile_offsets, flat_ids, dep_i, N, tiles_x, tiles_y, batch, C, lut),
-        batch_ids=batch_ids,
-        camera_ids=camera_ids,
-        gaussian_ids=gaussian_ids,
-        **per_pair,
+        lazy_groups,
+        **per_pair_now,
         valid=visible.reshape(batch + (C, N)),
         tile_width=tiles_x,
         tile_height=tiles_y,
