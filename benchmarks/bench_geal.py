@@ -44,6 +44,18 @@ RESULTS = os.path.join(HERE, "results")
 # paper's 50-epoch schedule.
 LONGER_FACTOR = 2
 
+# The models of the accuracy part (--variants), as Table 5's rows: name -> (label, what is trained,
+# model-section changes, scores from). "2d_only" trains nothing of its own: it scores the 2D branch
+# of the "full" model's checkpoint (stage 2 keeps that branch frozen), mapped back to the points.
+VARIANTS = {
+    "2d_only": ("2D only (mapped back to points)", "full", {}, "2d"),
+    "3d_only": ("3D only", "3d_only", {"use_2d": False, "use_cam": False}, "3d"),
+    "nogafm": ("2D + 3D + CAM (no GAFM)", "nogafm", {"use_gafm": False}, "3d"),
+    "full": ("full (with GAFM)", "full", {}, "3d"),
+}
+DEFAULT_VARIANTS = ("full", "3d_only")
+VARIANT_ORDER = ("full", "3d_only", "nogafm", "2d_only")  # tables and plots: the default two first
+
 
 def run_configs(names, epochs_scale: float, objects: int = 0, val_samples: int = 0, max_steps: int = 0,
                 model_overrides: dict = None) -> dict:
@@ -92,12 +104,14 @@ def train_variant(run_config, variant: str, setting: str, out_dir: str, data_roo
 
     from geal.train import train_stage
 
+    if variant not in VARIANTS or VARIANTS[variant][1] != variant:
+        raise ValueError(f"variant {variant!r} is not trained on its own; trained variants: "
+                         f"{', '.join(v for v, spec in VARIANTS.items() if spec[1] == v)}")
     config = copy.deepcopy(run_config)
     config.data = dataclasses.replace(config.data, setting=setting)
     if seed is not None:
         config = dataclasses.replace(config, seed=int(seed))
-    if variant == "3d_only":
-        config.model = dict(config.model, use_2d=False, use_cam=False)
+    config.model = dict(config.model, **VARIANTS[variant][2])
     best = os.path.join(out_dir, "stage2", "best.pt")
     marker = os.path.join(out_dir, "done.json")
     if os.path.isfile(best) and os.path.isfile(marker):
@@ -394,25 +408,26 @@ def accuracy_part(args, log) -> dict:
             log(f"{name} baseline {baseline}: seen AUC {_pct(row['seen']['auc'])}, unseen AUC "
                 f"{_pct(row['unseen']['auc'])}, corrupt AUC {_pct(row['corrupt']['auc'])}")
 
-        for variant in ("full", "3d_only"):
+        for variant in args.variants:
+            _label, trained_as, _changes, mode = VARIANTS[variant]
             settings = ("unseen", "seen") if args.separate_seen else ("unseen",)
             runs, per_seed, questions = [], [], []
             for seed in seeds:
                 models, seconds = {}, {}
                 for setting in settings:
-                    out_dir = os.path.join(work, name, f"{variant}-{setting}-seed{seed}")
-                    checkpoint, seconds[setting] = train_variant(run_config, variant, setting, out_dir, data_root,
+                    out_dir = os.path.join(work, name, f"{trained_as}-{setting}-seed{seed}")
+                    checkpoint, seconds[setting] = train_variant(run_config, trained_as, setting, out_dir, data_root,
                                                                  log, seed=seed)
                     models[setting] = load_model(checkpoint).model
                 seen_model = models.get("seen", models["unseen"])
-                run = evaluate_all(model_predictor(seen_model), {k: v for k, v in splits.items() if k != "unseen"},
+                run = evaluate_all(model_predictor(seen_model, mode), {k: v for k, v in splits.items() if k != "unseen"},
                                    suite_sets)
-                result = evaluate_predictor(model_predictor(models["unseen"]), splits["unseen"], batch_size=8,
+                result = evaluate_predictor(model_predictor(models["unseen"], mode), splits["unseen"], batch_size=8,
                                             progress=False, return_samples=True)
                 run["unseen"] = result["overall"]
                 run["unseen_per_affordance"] = result["per_affordance"]
                 run["samples"]["unseen"] = result["samples"]
-                question = question_figures(model_predictor(models["unseen"]), test)
+                question = question_figures(model_predictor(models["unseen"], mode), test)
                 runs.append(run)
                 questions.append(question)
                 per_seed.append({"seed": seed, **{f"train_seconds_{s}": seconds[s] for s in settings},
@@ -428,6 +443,7 @@ def accuracy_part(args, log) -> dict:
             for setting in settings:
                 row[f"train_seconds_{setting}"] = sum(p[f"train_seconds_{setting}"] for p in per_seed) / len(per_seed)
             row["seeds"] = seeds
+            row["trained_as"], row["scores_from"] = trained_as, mode
             row["question"] = question_summary(questions)
             row["per_seed"] = per_seed
             entry["variants"][variant] = row
@@ -531,6 +547,8 @@ def accuracy_markdown(accuracy: dict) -> str:
                     continue
                 trained = row.get(f"train_seconds_{split}", row.get("train_seconds_unseen") if split == "seen" else None)
                 seconds = "" if split == "corrupt" or trained is None or not trained_model else f"{trained:.0f}"
+                if seconds and row.get("trained_as", label) != label:
+                    seconds = f"({row['trained_as']}'s)"  # scores a checkpoint trained for another row
                 if split == "corrupt":
                     first = next(iter((row.get("corrupt_per_level") or {}).values()), {})
                     count = next(iter(first.values()), {}).get("count", "") if first else ""
@@ -543,6 +561,7 @@ def accuracy_markdown(accuracy: dict) -> str:
                               _interval(_ci_of(row, split, metric, "samples"))]
                 cells += [_frac(m["sim"]), _frac(m["mae"]), str(count), seconds]
                 lines.append("| " + " | ".join(cells) + " |")
+    lines += ablation_rows_markdown(accuracy)
     lines += question_markdown(accuracy)
     lines += ["", "What was run (per configuration):", ""]
     for name, entry in accuracy["configs"].items():
@@ -578,6 +597,41 @@ def accuracy_markdown(accuracy: dict) -> str:
                 lines.append(f"| {name} | {label} | {_pct(clean)} | "
                              + " | ".join(_pct(per_kind.get(k, {}).get(metric)) for k in kinds) + " |")
     return "\n".join(lines) + "\n"
+
+
+def ablation_rows_markdown(accuracy: dict) -> list:
+    """Table 5's rows (the --variants of a configuration, in the paper's order) side by side: AUC
+    and aIoU on every split with the 95% CI over seeds. Empty unless a configuration has 3 or more."""
+    lines = []
+    for name, entry in accuracy["configs"].items():
+        present = [v for v in VARIANTS if v in entry["variants"]]  # VARIANTS is in the paper's order
+        if len(present) < 3:
+            continue
+        if not lines:
+            lines = ["", "### Ablation (Table 5)", "",
+                     "The rows of GEAL's Table 5 trained the same way (unseen setting, same data, schedule and "
+                     "seeds): mean over seeds [95% Student-t CI over seeds]. 2D only scores the full model's "
+                     "2D branch on its 12 renders, mapped back to the points (geal.render.map_to_points); the "
+                     "others score their 3D branch. Corrupt: mean over the suite's types; clean ref.: the same "
+                     "samples uncorrupted.", "",
+                     "| config | row | use_2d | use_cam | use_gafm | seen AUC | unseen AUC | corrupt AUC | "
+                     "clean ref. AUC | seen aIoU | unseen aIoU | corrupt aIoU |",
+                     "|---|---|:-:|:-:|:-:|---:|---:|---:|---:|---:|---:|---:|"]
+        base = dict(entry["config"]["model"])
+        for variant in present:
+            row = entry["variants"][variant]
+            label, trained_as, changes, _mode = VARIANTS[variant]
+            flags = {**{k: base.get(k, True) for k in ("use_2d", "use_cam", "use_gafm")}, **changes}
+            cells = [name, label] + ["✓" if flags[k] else "✗" for k in ("use_2d", "use_cam", "use_gafm")]
+            for metric, splits in (("auc", ("seen", "unseen", "corrupt", "corrupt_clean")),
+                                   ("aiou", ("seen", "unseen", "corrupt"))):
+                for split in splits:
+                    m = row.get(split) or {}
+                    ci = _ci_of(row, split, metric, "seeds")
+                    interval = f"[{_interval(ci)}]" if ci and ci.get("count", 0) >= 2 else ""
+                    cells.append(f"{_pct(m.get(metric))} {interval}".strip())
+            lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def _question_cell(value, percent: bool) -> tuple:
@@ -633,7 +687,7 @@ def _error_bar(row: dict, split: str, metric: str, value: float):
 
 BASELINE_STYLES = {"random": ("0.55", ":"), "height": ("tab:red", "--"), "class_height_prior": ("tab:purple", "--"),
                    "height_profile_prior": ("tab:brown", "--")}
-VARIANT_COLOURS = {"full": "tab:blue", "3d_only": "tab:orange"}
+VARIANT_COLOURS = {"full": "tab:blue", "3d_only": "tab:orange", "nogafm": "tab:green", "2d_only": "tab:pink"}
 
 
 def _baseline_style(name: str):
@@ -651,32 +705,34 @@ def plot_accuracy(accuracy: dict, path: str) -> None:
     splits = ("seen", "unseen", "corrupt")
     figure, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     for axis, metric in zip(axes, ("auc", "aiou")):
-        width = 0.8 / (2 * len(configs))
+        variants = [v for v in VARIANT_ORDER if any(v in accuracy["configs"][n]["variants"] for n in configs)]
+        per = max(1, len(variants))
+        width = 0.8 / (per * len(configs))
         x = np.arange(len(splits))
         top = 0.0
         for c, name in enumerate(configs):
             entry = accuracy["configs"][name]
-            for v, variant in enumerate(("full", "3d_only")):
+            for v, variant in enumerate(variants):
                 row = entry["variants"].get(variant)
                 if row is None:
                     continue
                 values = [100 * (row[s][metric] or 0.0) for s in splits]
                 errors = np.array([_error_bar(row, s, metric, values[i]) for i, s in enumerate(splits)]).T
-                offset = (2 * c + v - (2 * len(configs) - 1) / 2) * width
+                offset = (per * c + v - (per * len(configs) - 1) / 2) * width
                 bars = axis.bar(x + offset, values, width, yerr=errors if errors.any() else None, capsize=3,
                                 label=f"{variant} ({name})",
                                 color=plt.cm.tab20(2 * v + (1 if c else 0)), error_kw={"elinewidth": 1})
                 axis.bar_label(bars, fmt="%.0f", fontsize=7, label_type="center")
                 top = max(top, max(values[i] + errors[1][i] for i in range(len(splits))))
             # Baselines: a line across this configuration's bars in each split group.
-            left = (2 * c - (2 * len(configs) - 1) / 2 - 0.5) * width
+            left = (per * c - (per * len(configs) - 1) / 2 - 0.5) * width
             for baseline, row in (entry.get("baselines") or {}).items():
                 colour, style = _baseline_style(baseline)
                 for i, split in enumerate(splits):
                     value = (row.get(split) or {}).get(metric)
                     if value is None:
                         continue
-                    axis.hlines(100 * value, x[i] + left, x[i] + left + 2 * width, colors=colour, linestyles=style,
+                    axis.hlines(100 * value, x[i] + left, x[i] + left + per * width, colors=colour, linestyles=style,
                                 linewidth=2, label=(BASELINE_LABELS.get(baseline, baseline) + " (baseline)")
                                 if c == 0 and i == 0 else None)
                     top = max(top, 100 * value)
@@ -812,6 +868,10 @@ def main(argv=None) -> int:
     parser.add_argument("--configs", nargs="+", default=["quickstart", "longer"], choices=("quickstart", "longer"))
     parser.add_argument("--epochs-scale", type=float, default=1.0,
                         help="multiply every stage's epochs (to fit a time budget; reported in the JSON)")
+    parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=tuple(VARIANTS),
+                        help="models to train (or reuse) and score: Table 5's rows; 2d_only scores the full "
+                             "model's 2D branch (default: %(default)s). A run of other variants keeps the "
+                             "earlier variants' results of the same configuration in the JSON")
     parser.add_argument("--kinds", nargs="+", default=None, help="corruption types (default: all 7)")
     parser.add_argument("--levels", nargs="+", type=int, default=[1, 2, 3, 4, 5])
     parser.add_argument("--corrupt-samples", type=int, default=64,
@@ -874,6 +934,15 @@ def main(argv=None) -> int:
         # A run of some configurations keeps the others' earlier results (each records its own settings).
         for name, entry in accuracy["configs"].items():
             entry["run"] = {k: accuracy[k] for k in accuracy if k != "configs"}
+        # A run of some variants of a configuration keeps the other variants' results when the
+        # configuration is the same (a Table 5 row added to an earlier full / 3D-only run).
+        for name, entry in accuracy["configs"].items():
+            before = previous.get(name)
+            if before and before.get("config") == entry["config"]:
+                kept = {v: row for v, row in before.get("variants", {}).items() if v not in entry["variants"]}
+                entry["variants"] = dict(sorted({**kept, **entry["variants"]}.items(),
+                                                key=lambda kv: VARIANT_ORDER.index(kv[0])
+                                                if kv[0] in VARIANT_ORDER else len(VARIANT_ORDER)))
         accuracy["configs"] = {**{k: v for k, v in previous.items() if k not in accuracy["configs"]},
                                **accuracy["configs"]}
         order = ("quickstart", "longer")

@@ -123,3 +123,31 @@ def test_bench_rerun_reuses_finished_trainings(bench_run, capsys):
         b = second["accuracy"]["configs"]["quickstart"]["variants"][variant]
         assert [p["train_seconds_unseen"] for p in a["per_seed"]] == [p["train_seconds_unseen"] for p in b["per_seed"]]
         assert a["seen"] == b["seen"] and a["corrupt"] == b["corrupt"]
+
+
+def test_bench_adds_table5_rows_to_an_earlier_run(bench_run, capsys):
+    # The Table 5 rows run later on the same work folder: the full model is reused (2d_only scores its
+    # 2D branch, nothing new is trained for it), the no-GAFM model is trained per seed, and the JSON
+    # keeps the earlier full / 3D-only results beside the new rows.
+    argv, out, work, first = bench_run
+    capsys.readouterr()
+    assert bench.main(argv + ["--variants", "nogafm", "2d_only"]) == 0
+    log = capsys.readouterr().out
+    assert "training nogafm" in log and "training full" not in log
+    assert log.count("reusing ") == 2  # full, once per seed, for the 2D-only row
+    for seed in (0, 1):
+        done = json.loads((work / "quickstart" / f"nogafm-unseen-seed{seed}" / "done.json").read_text())
+        assert done["config"]["model"]["use_gafm"] is False
+    results = json.loads((out / "bench_geal.json").read_text())
+    variants = results["accuracy"]["configs"]["quickstart"]["variants"]
+    assert list(variants) == ["full", "3d_only", "nogafm", "2d_only"]
+    earlier = first["accuracy"]["configs"]["quickstart"]["variants"]
+    assert variants["full"]["seen"] == earlier["full"]["seen"]  # kept, not rerun
+    assert variants["2d_only"]["trained_as"] == "full" and variants["2d_only"]["scores_from"] == "2d"
+    assert variants["nogafm"]["trained_as"] == "nogafm" and variants["nogafm"]["scores_from"] == "3d"
+    # The 2D branch's scores are not the 3D branch's: another row, other numbers.
+    assert variants["2d_only"]["seen"]["mae"] != variants["full"]["seen"]["mae"]
+    text = (out / "bench_geal.md").read_text()
+    assert "### Ablation (Table 5)" in text and "2D + 3D + CAM (no GAFM)" in text and "(full's)" in text
+    with pytest.raises(ValueError, match="not trained on its own"):
+        bench.train_variant(None, "2d_only", "unseen", str(work / "x"), str(work), print)
