@@ -5,7 +5,8 @@
 #include <torch/library.h>
 
 #include "checks.h"
-#include "cpu/projection_cpu.h"
+#include "cpu/projection_args.h"
+#include "isa_dispatch.h"
 
 namespace geal_splat {
 namespace {
@@ -94,8 +95,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> projection_ewa(
   at::Tensor radii = at::empty({c.S, c.C, c.N, 2}, opts.dtype(at::kInt));
   AT_DISPATCH_FLOATING_TYPES(c.means.scalar_type(), "projection_ewa", [&] {
     const auto a = make_args<scalar_t>(c, width, height, eps2d, near_plane, far_plane);
-    cpu::projection_forward(a, means2d.data_ptr<scalar_t>(), conics.data_ptr<scalar_t>(),
-                            depths.data_ptr<scalar_t>(), radii.data_ptr<int32_t>(), AtParallelFor{});
+    raster_kernels().of<scalar_t>().project_forward(a, means2d.data_ptr<scalar_t>(), conics.data_ptr<scalar_t>(),
+                                                    depths.data_ptr<scalar_t>(), radii.data_ptr<int32_t>(),
+                                                    at_parallel_for());
   });
   return {means2d, conics, depths, radii};
 }
@@ -121,10 +123,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> projection_ewa_backwa
   at::Tensor v_covars = c.use_covars ? at::empty({c.S, c.N, 3, 3}, opts) : at::empty({0}, opts);
   AT_DISPATCH_FLOATING_TYPES(dtype, "projection_ewa_backward", [&] {
     const auto a = make_args<scalar_t>(c, width, height, eps2d, near_plane, far_plane);
-    cpu::projection_backward(a, vm2.data_ptr<scalar_t>(), vcon.data_ptr<scalar_t>(), vdep.data_ptr<scalar_t>(),
-                             v_means.data_ptr<scalar_t>(), c.use_covars ? nullptr : v_quats.data_ptr<scalar_t>(),
-                             c.use_covars ? nullptr : v_scales.data_ptr<scalar_t>(),
-                             c.use_covars ? v_covars.data_ptr<scalar_t>() : nullptr, AtParallelFor{});
+    raster_kernels().of<scalar_t>().project_backward(
+        a, vm2.data_ptr<scalar_t>(), vcon.data_ptr<scalar_t>(), vdep.data_ptr<scalar_t>(), v_means.data_ptr<scalar_t>(),
+        c.use_covars ? nullptr : v_quats.data_ptr<scalar_t>(), c.use_covars ? nullptr : v_scales.data_ptr<scalar_t>(),
+        c.use_covars ? v_covars.data_ptr<scalar_t>() : nullptr, at_parallel_for());
   });
   return {v_means, v_quats, v_scales, v_covars};
 }

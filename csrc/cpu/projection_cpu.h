@@ -12,27 +12,13 @@
 
 #include "cpu/constants.h"
 #include "cpu/lanes.h"
-
-#if defined(__SSE2__)
-#include <immintrin.h>
-#endif
+#include "cpu/projection_args.h"
+#include "cpu/simd_target.h"
 
 namespace geal_splat {
 namespace cpu {
+inline namespace GEAL_SPLAT_ISA_NS {
 
-// All arrays are dense, row-major. S scenes, C cameras per scene, N Gaussians per scene.
-template <typename T>
-struct ProjectionArgs {
-  int64_t S = 0, C = 0, N = 0;
-  const T* means = nullptr;     // [S, N, 3] world-space centres
-  const T* quats = nullptr;     // [S, N, 4] (w, x, y, z), any non-zero norm; nullptr when covars given
-  const T* scales = nullptr;    // [S, N, 3]; nullptr when covars given
-  const T* covars = nullptr;    // [S, N, 3, 3]; used when quats == nullptr
-  const T* viewmats = nullptr;  // [S, C, 4, 4] world-to-camera, OpenCV axes
-  const T* Ks = nullptr;        // [S, C, 3, 3] pinhole intrinsics
-  int64_t width = 0, height = 0;
-  T eps2d = T(0.3), near_plane = T(0.01), far_plane = T(1e10);
-};
 
 // Forward and backward run on lanes of Gaussians: one vector register of T (GCC vector extension,
 // the widest that -march allows) per quantity, each work item W Gaussians of one scene. The
@@ -41,9 +27,13 @@ struct ProjectionArgs {
 // scalar code, a difference of float rounding). Culled lanes are computed too and dropped by
 // selects. Square root through intrinsics: GCC keeps std::sqrt scalar (a libm call sets errno for
 // negative arguments), and vector-extension types have no sqrt.
-#if defined(__AVX512F__)
+//
+// The width follows the ISA level of the unit that compiles this header (simd_target.h): each kernel
+// unit (cpu/raster_kernels_*.cpp) instantiates the projection for its level, and the op driver calls
+// the one of the path in use (isa_dispatch.h), like the compositing kernels.
+#if GEAL_SPLAT_ISA_LEVEL == 3
 constexpr int kProjBytes = 64;
-#elif defined(__AVX__)
+#elif GEAL_SPLAT_ISA_LEVEL == 2
 constexpr int kProjBytes = 32;
 #else
 constexpr int kProjBytes = 16;
@@ -59,17 +49,17 @@ struct ProjLanes : Lanes<T, kProjBytes / int(sizeof(T))> {
   using I = typename Lanes<T, W>::I;
 
   static V sqrt(V x) {
-#if defined(__AVX512F__)
+#if GEAL_SPLAT_ISA_LEVEL == 3
     // The masked forms with every lane set: the unmasked ones pass an undefined vector that trips
     // GCC 12's -Wmaybe-uninitialized.
     if constexpr (kProjBytes == 64 && sizeof(T) == 4) {
       return from(_mm512_mask_sqrt_ps(to<__m512>(x), 0xffff, to<__m512>(x)));
     }
     if constexpr (kProjBytes == 64 && sizeof(T) == 8) return from(_mm512_mask_sqrt_pd(to<__m512d>(x), 0xff, to<__m512d>(x)));
-#elif defined(__AVX__)
+#elif GEAL_SPLAT_ISA_LEVEL == 2
     if constexpr (kProjBytes == 32 && sizeof(T) == 4) return from(_mm256_sqrt_ps(to<__m256>(x)));
     if constexpr (kProjBytes == 32 && sizeof(T) == 8) return from(_mm256_sqrt_pd(to<__m256d>(x)));
-#elif defined(__SSE2__)
+#elif GEAL_SPLAT_ISA_LEVEL == 1
     if constexpr (kProjBytes == 16 && sizeof(T) == 4) return from(_mm_sqrt_ps(to<__m128>(x)));
     if constexpr (kProjBytes == 16 && sizeof(T) == 8) return from(_mm_sqrt_pd(to<__m128d>(x)));
 #endif
@@ -435,5 +425,6 @@ void projection_backward(const ProjectionArgs<T>& a, const T* v_means2d, const T
   });
 }
 
+}  // namespace GEAL_SPLAT_ISA_NS
 }  // namespace cpu
 }  // namespace geal_splat

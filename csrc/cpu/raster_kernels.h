@@ -1,4 +1,5 @@
-// The compositing kernels of one x86-64 level (or of the build target), as a table of entry points.
+// The compositing and projection kernels of one x86-64 level (or of the build target), as a table of
+// entry points.
 // Each table is defined by a kernel unit (cpu/raster_kernels_*.cpp, see raster_kernels_unit.h);
 // the op driver picks one at run time (isa_dispatch.h). Torch-free.
 #pragma once
@@ -7,6 +8,7 @@
 
 #include "cpu/hit_log.h"
 #include "cpu/parallel_for.h"
+#include "cpu/projection_args.h"
 #include "cpu/raster_args.h"
 
 namespace geal_splat {
@@ -22,6 +24,14 @@ struct RasterKernelsOf {
   // the log's pixels did not fit its tiles.
   bool (*backward)(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, const RasterGrads<T>& out,
                    int64_t threads, const ParallelFor& pf, const HitLogView<T>* log);
+  // projection_forward (projection_cpu.h): means2d [S,C,N,2], conics [S,C,N,3], depths [S,C,N],
+  // radii [S,C,N,2].
+  void (*project_forward)(const ProjectionArgs<T>& a, T* means2d, T* conics, T* depths, int32_t* radii,
+                          const ParallelFor& pf);
+  // projection_backward (projection_cpu.h): from v_means2d, v_conics, v_depths to v_means [S,N,3]
+  // and v_quats [S,N,4] + v_scales [S,N,3], or v_covars [S,N,3,3] (the others null).
+  void (*project_backward)(const ProjectionArgs<T>& a, const T* v_means2d, const T* v_conics, const T* v_depths,
+                           T* v_means, T* v_quats, T* v_scales, T* v_covars, const ParallelFor& pf);
 };
 
 // float64 renders (gradchecks, tests) run the baseline's kernels on every path: compiling them once

@@ -42,6 +42,7 @@
 #include "cpu/hit_log.h"
 #include "cpu/intersect_cpu.h"
 #include "cpu/parallel_for.h"
+#include "cpu/projection_args.h"
 #include "cpu/raster_args.h"
 #include "cpu/raster_kernels.h"
 #include "cpu/tile_list.h"
@@ -51,6 +52,7 @@
 GEAL_SPLAT_KERNEL_TARGET
 #endif
 
+#include "cpu/projection_cpu.h"
 #include "cpu/rasterize_cpu.h"
 
 namespace geal_splat {
@@ -69,17 +71,30 @@ bool backward_entry(const RasterArgs<T>& a, const T* v_out, const T* v_alpha, co
   return rasterize_backward(a, v_out, v_alpha, out, threads, pf, log);
 }
 
+template <typename T>
+void project_forward_entry(const ProjectionArgs<T>& a, T* means2d, T* conics, T* depths, int32_t* radii,
+                           const ParallelFor& pf) {
+  projection_forward(a, means2d, conics, depths, radii, pf);
+}
+
+template <typename T>
+void project_backward_entry(const ProjectionArgs<T>& a, const T* v_means2d, const T* v_conics, const T* v_depths,
+                            T* v_means, T* v_quats, T* v_scales, T* v_covars, const ParallelFor& pf) {
+  projection_backward(a, v_means2d, v_conics, v_depths, v_means, v_quats, v_scales, v_covars, pf);
+}
+
 }  // namespace GEAL_SPLAT_ISA_NS
 
 #if !defined(GEAL_SPLAT_KERNEL_TARGET)
 extern const RasterKernelsOf<double> kRasterKernelsFloat64;
-const RasterKernelsOf<double> kRasterKernelsFloat64 = {&forward_entry<double>, &backward_entry<double>};
+const RasterKernelsOf<double> kRasterKernelsFloat64 = {&forward_entry<double>, &backward_entry<double>,
+                                                       &project_forward_entry<double>, &project_backward_entry<double>};
 #endif
 
 extern const RasterKernels GEAL_SPLAT_KERNEL_TABLE;
 const RasterKernels GEAL_SPLAT_KERNEL_TABLE = {
     GEAL_SPLAT_KERNEL_NAME,
-    {&forward_entry<float>, &backward_entry<float>},
+    {&forward_entry<float>, &backward_entry<float>, &project_forward_entry<float>, &project_backward_entry<float>},
     &kRasterKernelsFloat64,
 };
 
