@@ -26,6 +26,7 @@
 #include <numeric>
 #include <vector>
 
+#include "cpu/aligned_allocator.h"
 #include "cpu/channels.h"
 #include "cpu/hit_log.h"
 #include "cpu/lanes.h"
@@ -132,6 +133,9 @@ struct BackwardScratch {
   // too, 0; pix's padding slot is pixel 0 of the image (a valid row; a no-op hit has zero weight).
   // Out-of-image pixels are never read.
   std::vector<T> gdep, va, vbg, ftrans, planar;
+  // Wide channels over more than one register block: each hit's lane-wise partial dot product
+  // ([hits, register lanes]) carried from one block of channels to the next.
+  std::vector<T, AlignedAllocator<T>> partial;
   bool bad_log = false;  // a hit log pixel did not fit its tile
   explicit BackwardScratch(int64_t D)
       : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes<T>), pix(TS * TS + 1, 0), suffix(TS * TS + 1), accd(TS * TS),
@@ -270,6 +274,83 @@ struct SmallChannelTerm {
   }
 };
 
+// Channel vectors per register block of the wide pass (wide_channel_terms): its accumulators, one
+// cotangent vector and the partial dot product stay in registers on every level (11 of SSE2's and
+// AVX2's 16).
+constexpr int kWideBlockVectors = 8;
+
+// Channels [d0, d0 + NB * VL) of the wide pass for one Gaussian's hits: per hit, the lane-wise dot
+// product of the pixel's cotangents with the colour (continuing `part` from the previous block when
+// `carry`), and the colour gradient sum_h w_h g_p in NB register accumulators stored to vcol at the
+// end. The same operations in the same order as the per-hit loop it replaced (channels_dot_axpy),
+// so the same bits; the colour gradient no longer goes through memory on every hit.
+template <typename T, int NB, typename Index>
+inline void wide_channel_block(const Index* hp, const T* gauss, const T* trans, int64_t nh, T opk, const T* v_out,
+                               const int64_t* pix, int64_t Dout, int64_t d0, const T* __restrict ck,
+                               T* __restrict vcol, T* __restrict partial, bool carry, bool last, T* __restrict gc_out) {
+  constexpr int VL = int(kSimdBytes / sizeof(T));
+  using L = Lanes<T, VL>;
+  using V = typename L::V;
+  V acc[NB];
+  for (int j = 0; j < NB; ++j) acc[j] = L::broadcast(T(0));
+  for (int64_t h = 0; h < nh; ++h) {
+    const T w = hit_alpha(opk, gauss[h]) * trans[h];
+    const T* gp = v_out + pix[hp[h]] * Dout + d0;
+    V part = carry ? L::load(partial + h * VL) : L::broadcast(T(0));
+    for (int j = 0; j < NB; ++j) {
+      const V gv = L::load(gp + j * VL);
+      part += gv * L::load(ck + d0 + j * VL);
+      acc[j] += w * gv;
+    }
+    if (last) {
+      gc_out[h] = horizontal_sum<T, VL>(part);
+    } else {
+      L::store(partial + h * VL, part);
+    }
+  }
+  for (int j = 0; j < NB; ++j) L::store(vcol + d0 + j * VL, acc[j]);
+}
+
+// dL/dw_h (without depth) for every hit of one Gaussian with a run-time channel count D, and the
+// colour gradient into vcol (zeroed by the caller): the channel vectors in register blocks of up to
+// kWideBlockVectors, hits inside, then the channels past the last whole vector per hit, as
+// channels_dot_axpy orders them.
+template <typename T, typename Index>
+inline void wide_channel_terms(const Index* hp, const T* gauss, const T* trans, int64_t nh, T opk, const T* v_out,
+                               const int64_t* pix, int64_t Dout, int64_t D, const T* ck, T* vcol,
+                               std::vector<T, AlignedAllocator<T>>& partial, T* gc_out) {
+  constexpr int VL = int(kSimdBytes / sizeof(T));
+  const int64_t vectors = D / VL;
+  if (vectors > kWideBlockVectors && int64_t(partial.size()) < nh * VL) partial.resize(nh * VL);
+  for (int64_t v0 = 0; v0 < vectors; v0 += kWideBlockVectors) {
+    const int64_t nb = std::min<int64_t>(kWideBlockVectors, vectors - v0);
+    const bool carry = v0 > 0, last = v0 + nb == vectors;
+    auto block = [&]<int NB>() {
+      wide_channel_block<T, NB>(hp, gauss, trans, nh, opk, v_out, pix, Dout, v0 * VL, ck, vcol, partial.data(), carry,
+                                last, gc_out);
+    };
+    switch (nb) {
+      case 1: block.template operator()<1>(); break;
+      case 2: block.template operator()<2>(); break;
+      case 3: block.template operator()<3>(); break;
+      case 4: block.template operator()<4>(); break;
+      case 5: block.template operator()<5>(); break;
+      case 6: block.template operator()<6>(); break;
+      case 7: block.template operator()<7>(); break;
+      default: block.template operator()<8>(); break;
+    }
+  }
+  if (vectors == 0)
+    for (int64_t h = 0; h < nh; ++h) gc_out[h] = T(0);
+  for (int64_t d = vectors * VL; d < D; ++d)
+    for (int64_t h = 0; h < nh; ++h) {
+      const T w = hit_alpha(opk, gauss[h]) * trans[h];
+      const T g = v_out[pix[hp[h]] * Dout + d];
+      gc_out[h] += g * ck[d];
+      vcol[d] += w * g;
+    }
+}
+
 // The backward of one (image, tile) item; hands every Gaussian's gradient to the sink (with the
 // absolute means2d sums when `absgrad`).
 template <typename T, int TS, int kD, typename Sink>
@@ -280,6 +361,14 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
   const auto [image, x0, y0, tw, th] = a.tile_rect(item);
   const int64_t e0 = a.tile_offsets[item];
   TileList<T>& g = s.g;
+  // The tile's cotangent rows come from memory (a wide render is far larger than the caches): ask
+  // for every cache line of them first, and gather the tile's Gaussians while they arrive.
+  for (int64_t ly = 0; ly < th; ++ly) {
+    const int64_t row0 = image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS);
+    const T* first = v_out + row0 * Dout;
+    for (int64_t off = 0; off < tw * Dout; off += int64_t(64 / sizeof(T))) __builtin_prefetch(first + off);
+    __builtin_prefetch(first + tw * Dout - 1);
+  }
   g.gather(a, ext, image, e0, a.range_end(item), x0, y0, tw, th);
   for (int64_t ly = 0; ly < th; ++ly)
     for (int64_t lx = 0; lx < tw; ++lx) {
@@ -419,17 +508,15 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     } else {
       // Wide (run-time) channel counts: per hit, the channels in vectors (dL/dw_i = g . c_i and the
       // colour gradient sum_p w_i g_p), then the geometry.
-      for (int64_t h = 0; h < nh; ++h) {
-        const int64_t p = hits.p[h];
-        const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
-        const T* gp = v_out + s.pix[p] * Dout;
-        T gcol = D > 0 ? channels_dot_axpy<T, 0>(gp, ck, s.vcol.data(), w, D) : T(0);
-        if (depth) {
-          gcol += s.gdep[p] * zk;
+      wide_channel_terms<T>(hits.p, hits.gauss, hits.trans, nh, opk, v_out, s.pix.data(), Dout, D, ck, s.vcol.data(),
+                            s.partial, s.gc.data());
+      if (depth)
+        for (int64_t h = 0; h < nh; ++h) {
+          const int64_t p = hits.p[h];
+          const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
+          s.gc[h] += s.gdep[p] * zk;
           vz += w * s.gdep[p];
         }
-        s.gc[h] = gcol;
-      }
       for (int64_t h = nh; h < padded; ++h) s.gc[h] = T(0);
       const T* gc = s.gc.data();
       geo = geometry([gc](int64_t h, auto) { return Lanes<T, kGeomLanes<T>>::load(gc + h); });
