@@ -275,9 +275,10 @@ struct SmallChannelTerm {
 };
 
 // Channel vectors per register block of the wide pass (wide_channel_terms): its accumulators, one
-// cotangent vector and the partial dot product stay in registers on every level (11 of SSE2's and
-// AVX2's 16).
-constexpr int kWideBlockVectors = 8;
+// cotangent vector and the partial dot product stay in registers. 8 of AVX-512's 32; 4 with the 16
+// of AVX2 and SSE2, where 8 accumulators spilled (check_stack_traffic.py: 21 stack accesses in the
+// AVX2 loops, 52 in SSE2's).
+constexpr int kWideBlockVectors = GEAL_SPLAT_ISA_LEVEL == 3 ? 8 : 4;
 
 // Channels [d0, d0 + NB * VL) of the wide pass for one Gaussian's hits: per hit, the lane-wise dot
 // product of the pixel's cotangents with the colour (continuing `part` from the previous block when
@@ -334,10 +335,13 @@ inline void wide_channel_terms(const Index* hp, const T* gauss, const T* trans, 
       case 2: block.template operator()<2>(); break;
       case 3: block.template operator()<3>(); break;
       case 4: block.template operator()<4>(); break;
+#if GEAL_SPLAT_ISA_LEVEL == 3
       case 5: block.template operator()<5>(); break;
       case 6: block.template operator()<6>(); break;
       case 7: block.template operator()<7>(); break;
-      default: block.template operator()<8>(); break;
+      case 8: block.template operator()<8>(); break;
+#endif
+      default: break;  // nb <= kWideBlockVectors
     }
   }
   if (vectors == 0)
