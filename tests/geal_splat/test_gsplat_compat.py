@@ -205,6 +205,39 @@ def test_radii_per_axis_zero_off_screen():
     assert torch.equal(radii[keep].double(), torch.ceil(3.33 * sd[keep]))
 
 
+def test_packed_meta_computed_on_read_behaves_as_a_full_dict():
+    # The packed per-pair rows and gsplat's intersection keys are computed on first read: every way
+    # of reading the dict sees them, with the values an eager dict would hold, and rows that carry a
+    # gradient keep it when read later under no_grad.
+    scene = make_scene(batch=(2,), n=24, n_cams=3, seed=42, spread=1.5)
+    pos, kw = _args(scene)
+    pos[0] = pos[0].clone().requires_grad_()
+    _, _, meta = geal_splat.rasterization(*pos, backgrounds=kw["backgrounds"], packed=True)
+    lazy = ("batch_ids", "camera_ids", "gaussian_ids", "radii", "depths", "conics", "opacities", "isect_ids",
+            "flatten_ids", "tiles_per_gauss", "isect_offsets")
+    assert all(key in meta for key in lazy) and set(lazy) <= set(iter(meta))
+    count = len(meta)
+    with torch.no_grad():
+        conics = meta["conics"]
+    assert conics.requires_grad and conics.grad_fn is not None  # the render's autograd mode
+    assert meta.get("gaussian_ids") is not None and meta.get("no_such_key", 7) == 7
+    plain = dict(meta)  # keys() and __getitem__: every entry, computed
+    assert len(plain) == count == len(meta) and set(plain) == set(meta.keys())
+    assert all(isinstance(v, torch.Tensor) for k, v in plain.items() if k in lazy)
+    meta["radii"] = "replaced"  # an assignment wins over a not-yet-computed entry
+    assert meta["radii"] == "replaced"
+    with pytest.raises(KeyError):
+        meta["no_such_key"]
+    # Without a graph meta["means2d"] is gathered on read: the same rows as with one.
+    with torch.no_grad():
+        _, _, cold = geal_splat.rasterization(*[p.detach() if torch.is_tensor(p) else p for p in pos],
+                                              backgrounds=kw["backgrounds"], packed=True)
+    assert "means2d" in cold and not cold["means2d"].requires_grad
+    torch.testing.assert_close(cold["means2d"], meta["means2d"].detach(), rtol=0, atol=0)
+    for key in ("gaussian_ids", "depths", "isect_ids", "flatten_ids"):
+        assert torch.equal(cold[key], plain[key].detach())
+
+
 def test_packed_meta_matches_dense():
     scene = make_scene(batch=(2,), n=24, n_cams=3, seed=41, spread=1.5)
     pos, kw = _args(scene)

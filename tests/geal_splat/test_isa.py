@@ -1,4 +1,4 @@
-"""The ISA paths of the compositing kernels (baseline / avx2 / avx512, csrc/isa_dispatch.h).
+"""The ISA paths of the compositing and projection kernels (baseline / avx2 / avx512, csrc/isa_dispatch.h).
 
 Forcing a path (GEAL_SPLAT_ISA at import, geal_splat.set_isa after), its errors, the paths'
 agreement with each other and with the float64 oracle in float32, bitwise thread-count determinism
@@ -110,6 +110,49 @@ def test_paths_agree_with_each_other_and_the_oracle(path, case):
         assert_close_scaled(kernel[key], base[key], 1e-5, 1e-6, key)
     for key, g in base["grads"].items():
         assert_close_scaled(kernel["grads"][key], g, 1e-4, 2e-5, f"grad {key}")
+
+
+@pytest.mark.parametrize("covars", [False, True], ids=["quats", "covars"])
+@pytest.mark.parametrize("path", per_path())
+def test_projection_runs_on_the_path_and_agrees_with_the_baseline(path, covars):
+    # The EWA projection is one of each level's kernels: on every path its forward and backward agree
+    # with the baseline's to float32 rounding (FMA contraction), cull the same pairs, and do not
+    # depend on the thread count (512 Gaussians x 8 cameras: above kProjectionSerialPairs / 2, so the
+    # backward runs in parallel chunks on 2 threads).
+    s = make_scene(batch=(2,), n=512, n_cams=8, d=3, width=64, height=48, dtype=torch.float32, seed=9,
+                   spread=3.0, scale=(0.01, 0.08))  # spread: some Gaussians off screen
+    cov = None
+    quats, scales = s["quats"], s["scales"]
+    if covars:
+        from geal_splat._torch_impl import quat_scale_to_covariance
+
+        cov, quats, scales = quat_scale_to_covariance(s["quats"], s["scales"]).contiguous(), None, None
+    g = torch.Generator().manual_seed(4)
+    v = [torch.randn(2, 8, 512, k, generator=g) for k in (2, 3)] + [torch.randn(2, 8, 512, generator=g)]
+
+    def run(threads):
+        old = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            fwd = OPS.projection_ewa(s["means"], quats, scales, cov, s["viewmats"], s["Ks"], 64, 48, 0.3, 0.01, 1e10)
+            bwd = OPS.projection_ewa_backward(s["means"], quats, scales, cov, s["viewmats"], s["Ks"], 64, 48, 0.3,
+                                              0.01, 1e10, *v)
+            return list(fwd) + [b for b in bwd if b.numel()]
+        finally:
+            torch.set_num_threads(old)
+
+    one = on_path(path, lambda: run(1))
+    two = on_path(path, lambda: run(2))
+    for a, b in zip(one, two):
+        assert torch.equal(a, b)
+    base = on_path("baseline", lambda: run(1))
+    visible = (base[3] > 0).all(-1)
+    assert 0 < int(visible.sum()) < visible.numel()
+    assert torch.equal(one[3], base[3])  # radii, hence culling, identical
+    for name, a, b in zip(("means2d", "conics", "depths"), one[:3], base[:3]):
+        assert_close_scaled(a[visible], b[visible], 1e-5, 1e-6, name)
+    for index, (a, b) in enumerate(zip(one[4:], base[4:])):
+        assert_close_scaled(a, b, 1e-4, 2e-5, f"gradient {index}")
 
 
 @pytest.mark.parametrize("path", per_path())
