@@ -18,7 +18,7 @@ last core keeps it busy, against 1 thread without it (wall time, every path, med
 --contention-repeats interleaved rounds): the whole call, the ops after projection (binning,
 compositing forward and backward) and the projection forward alone. The floor: at most 1.5x.
 
-Writes isa_floors.json and isa_floors.md into --out; prints the table. With --contention-only, only
+Writes <--name>.json and <--name>.md (default isa_floors) into --out; prints the table. With --contention-only, only
 the contention measurement (isa_contention.json and .md).
 """
 from __future__ import annotations
@@ -338,6 +338,14 @@ def contention_markdown(c: dict) -> list:
     return out
 
 
+def write_atomic(path: str, text: str) -> None:
+    """Write through a temporary file and a rename, so an interrupted run never leaves half a table."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7, help="interleaved rounds per scene (median)")
@@ -346,25 +354,23 @@ def main(argv=None) -> int:
     ap.add_argument("--contention-only", action="store_true",
                     help="only (b) on 2 threads with one core kept busy, per path (writes isa_contention.{json,md})")
     ap.add_argument("--contention-repeats", type=int, default=21, help="rounds of the contention measurement")
+    ap.add_argument("--name", default="isa_floors",
+                    help="stem of the files written (e.g. isa_floors_epyc_zen3 to keep one CPU's run beside another's)")
     args = ap.parse_args(argv)
     doc = run(args)
     os.makedirs(args.out, exist_ok=True)
     if args.contention_only:
-        with open(os.path.join(args.out, "isa_contention.json"), "w") as f:
-            json.dump(doc, f, indent=1)
+        write_atomic(os.path.join(args.out, "isa_contention.json"), json.dumps(doc, indent=1))
         md = "\n".join([f"# (b) under contention ({doc['started']})", "",
                          f"CPU: **{doc['cpu']}**; torch {doc['torch']}; 1-minute load average "
                          f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end."]
                         + contention_markdown(doc["contention"])) + "\n"
-        with open(os.path.join(args.out, "isa_contention.md"), "w") as f:
-            f.write(md)
+        write_atomic(os.path.join(args.out, "isa_contention.md"), md)
         print(md)
         return 0
-    with open(os.path.join(args.out, "isa_floors.json"), "w") as f:
-        json.dump(doc, f, indent=1)
+    write_atomic(os.path.join(args.out, f"{args.name}.json"), json.dumps(doc, indent=1))
     md = markdown(doc)
-    with open(os.path.join(args.out, "isa_floors.md"), "w") as f:
-        f.write(md)
+    write_atomic(os.path.join(args.out, f"{args.name}.md"), md)
     print(md)
     return 0
 

@@ -53,6 +53,11 @@ def check_finite(x: Tensor, name: str) -> None:
 
 
 def check_int(x, name: str, minimum: int) -> int:
+    # type() first: the ABC isinstance checks cost a microsecond each, a dozen per small render.
+    if type(x) is int:
+        if x < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {x}")
+        return x
     if isinstance(x, bool) or not isinstance(x, numbers.Integral):
         raise TypeError(f"{name} must be an int, got {type(x).__name__}")
     if int(x) < minimum:
@@ -61,6 +66,10 @@ def check_int(x, name: str, minimum: int) -> int:
 
 
 def check_float(x, name: str) -> float:
+    if type(x) is float or type(x) is int:  # the common case, without the ABC checks
+        if not math.isfinite(x):
+            raise ValueError(f"{name} must be finite, got {x}")
+        return float(x)
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         raise TypeError(f"{name} must be a number, got {type(x).__name__}")
     if not math.isfinite(float(x)):

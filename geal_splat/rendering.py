@@ -368,9 +368,16 @@ def rasterization(
     # the second core each region waits for it (issue 9: 80 ms instead of 3 for scene (b)).
     vis_flat = visible.reshape(I * N)
     lazy_means2d = False
+    pair_cell = []  # the visible (image, Gaussian) pairs in image-major order, found on first use
+
+    def visible_pairs():
+        if not pair_cell:
+            pair_cell.append(vis_flat.nonzero()[:, 0])
+        return pair_cell[0]
+
     if packed:
-        pair = vis_flat.nonzero()[:, 0]  # visible (image, Gaussian) pairs in image-major order
         if (torch.is_grad_enabled() and means2d.requires_grad) or absgrad:
+            pair = visible_pairs()
             meta_means2d = means2d.reshape(I * N, 2).index_select(0, pair)
             m2d_i = torch.zeros((I * N, 2), dtype=means2d.dtype).index_copy(0, pair, meta_means2d).reshape(I, N, 2)
         else:
@@ -386,7 +393,8 @@ def rasterization(
     tile_offsets, flat_ids = ops.intersect_tiles(m2d_i, con_i, opa, dep_i, radii_i, width, height, tile_size)
 
     def on_absgrad(v_abs):  # [I, N, 2] from the backward kernel -> meta["means2d"]'s layout, as gsplat
-        meta_means2d.absgrad = v_abs.reshape(I * N, 2)[pair] if packed else v_abs.reshape(meta_means2d.shape)
+        meta_means2d.absgrad = (v_abs.reshape(I * N, 2)[visible_pairs()] if packed
+                                else v_abs.reshape(meta_means2d.shape))
 
     render, alphas, topk_ids, topk_weights = ops.rasterize_to_pixels(
         m2d_i, con_i, col, opa, bg, tile_offsets, flat_ids, width, height, tile_size, topk,
@@ -397,36 +405,38 @@ def rasterization(
     render = render.reshape(img + (render.shape[-1],))
     alphas = alphas.reshape(img + (1,))
     tiles_y, tiles_x = tile_offsets.shape[1], tile_offsets.shape[2]
-    opa_cam = (opa.reshape(S, opa.shape[0] // S, N).expand(S, C, N)).reshape(I, N)
+    opa_cam = lambda: opa.reshape(S, opa.shape[0] // S, N).expand(S, C, N).reshape(I, N)  # noqa: E731
     lazy_groups = []
     if packed:
         lut_cell = []  # the packed row of each (image, Gaussian), built once for both lazy groups
 
         def packed_lut():
             if not lut_cell:
+                pair = visible_pairs()
                 lut_cell.append(torch.full((I * N,), -1, dtype=torch.int64).index_copy_(
                     0, pair, torch.arange(pair.numel())))
             return lut_cell[0]
 
         def per_pair():
+            pair = visible_pairs()
             image_ids, gaussian_ids = torch.floor_divide(pair, N), torch.remainder(pair, N)
             return dict(batch_ids=torch.floor_divide(image_ids, C), camera_ids=torch.remainder(image_ids, C),
                         gaussian_ids=gaussian_ids, radii=radii.reshape(I * N, 2).index_select(0, pair),
                         depths=dep_i.reshape(-1).index_select(0, pair),
                         conics=con_i.reshape(I * N, 3).index_select(0, pair),
-                        opacities=opa_cam.reshape(-1).index_select(0, pair))
+                        opacities=opa_cam().reshape(-1).index_select(0, pair))
 
         lazy_groups.append((("batch_ids", "camera_ids", "gaussian_ids", "radii", "depths", "conics", "opacities"),
                             per_pair))
         if lazy_means2d:
-            lazy_groups.append((("means2d",), lambda: {"means2d": m2d_i.reshape(I * N, 2).index_select(0, pair)}))
+            lazy_groups.append((("means2d",), lambda: {"means2d": m2d_i.reshape(I * N, 2).index_select(0, visible_pairs())}))
         per_pair_now = {}
     else:
         packed_lut = lambda: None  # noqa: E731
         cn = batch + (C, N)
         per_pair_now = dict(batch_ids=None, camera_ids=None, gaussian_ids=None, radii=radii.reshape(cn + (2,)),
                             depths=depths.reshape(cn), conics=conics.reshape(cn + (3,)),
-                            opacities=opa_cam.reshape(cn))
+                            opacities=opa_cam().reshape(cn))
     lazy_groups.append((("isect_ids", "flatten_ids", "tiles_per_gauss", "isect_offsets"),
                         lambda: _gsplat_intersections(tile_offsets, flat_ids, dep_i, N, tiles_x, tiles_y, batch, C,
                                                       packed_lut())))
