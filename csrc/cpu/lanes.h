@@ -187,6 +187,33 @@ inline int count_true(typename Lanes<T, W>::M m) {
   else return __builtin_popcount(mask_bits<T, W>(m));
 }
 
+// m ? a : b for a mask m whose lanes are all ones or all zeros (a comparison, or &, |, ~ of
+// comparisons). The vector extension's ?: cannot assume that and first normalises m with two
+// integer compares (m != 0) per select; with AVX2 one blendv reads the lanes' sign bits instead.
+// AVX-512 selects through mask registers already; SSE2 and other targets use and / andnot / or.
+template <typename T, int W>
+inline typename Lanes<T, W>::V select_lanes(typename Lanes<T, W>::M m, typename Lanes<T, W>::V a,
+                                            typename Lanes<T, W>::V b) {
+  using L = Lanes<T, W>;
+#if GEAL_SPLAT_ISA_LEVEL == 3
+  return m ? a : b;
+#elif GEAL_SPLAT_ISA_LEVEL == 2
+  if constexpr (sizeof(typename L::V) == 32 && sizeof(T) == 4) {
+    return __builtin_bit_cast(typename L::V, _mm256_blendv_ps(__builtin_bit_cast(__m256, b),
+                                                              __builtin_bit_cast(__m256, a),
+                                                              __builtin_bit_cast(__m256, m)));
+  } else if constexpr (sizeof(typename L::V) == 32 && sizeof(T) == 8) {
+    return __builtin_bit_cast(typename L::V, _mm256_blendv_pd(__builtin_bit_cast(__m256d, b),
+                                                              __builtin_bit_cast(__m256d, a),
+                                                              __builtin_bit_cast(__m256d, m)));
+  } else {
+    return L::bits_to_value((L::value_to_bits(a) & m) | (L::value_to_bits(b) & ~m));
+  }
+#else
+  return L::bits_to_value((L::value_to_bits(a) & m) | (L::value_to_bits(b) & ~m));
+#endif
+}
+
 // Sum of the lanes of v: a halving tree of register adds.
 template <typename T, int W>
 inline T horizontal_sum(typename Lanes<T, W>::V v) {

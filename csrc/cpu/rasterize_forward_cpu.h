@@ -46,7 +46,7 @@ struct RowAccumulator {
   T z;                // its depth
   bool depth;
   template <typename V>
-  void row(int64_t ly, int64_t x, V w) {
+  void row(int64_t ly, int64_t x, V w) const {
     using L = Lanes<T, kBlendLanes<T, TS>>;
     T* base = acc + ly * TS + x;
     for (int d = 0; d < kD; ++d) L::store(base + d * TS * TS, L::load(base + d * TS * TS) + w * c[d]);

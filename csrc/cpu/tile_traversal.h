@@ -81,7 +81,7 @@ constexpr int64_t kHitCapacity = TS * TS + 64;
 struct NoRowSink {
   bool compact = true;
   template <typename V>
-  void row(int64_t, int64_t, V) {}
+  void row(int64_t, int64_t, V) const {}
 };
 
 // Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS; the
@@ -92,7 +92,7 @@ struct NoRowSink {
 // so that forward and backward run the same transmittance arithmetic (ctest checks the bits).
 template <typename T, int TS, typename RowSink = NoRowSink>
 GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
-                                           const HitArrays<T>& hits, RowSink row_sink = RowSink{}) {
+                                           const HitArrays<T>& hits, const RowSink& row_sink = RowSink{}) {
 #if GEAL_SPLAT_ISA_LEVEL == 1
   // SSE2: the hit buffer's pointers, the sink and its flag as local copies, which the row loop keeps
   // in registers (read through the parameters they were reloaded from the stack on every row: 23 ->
@@ -103,7 +103,7 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
   const bool compact = rows.compact;
 #else
   const HitArrays<T>& hit_buf = hits;
-  RowSink& rows = row_sink;
+  const RowSink& rows = row_sink;
   const bool& compact = rows.compact;
 #endif
   constexpr int W = kBlendLanes<T, TS>;
@@ -132,9 +132,10 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
       const V next = t * (T(1) - alpha);
       const M stop = live & (next < T(kTransmittanceMin));
       const M hit = live & ~stop;
-      L::store(row, stop ? -t : (hit ? next : t));
+      L::store(row, select_lanes<T, W>(stop, -t, select_lanes<T, W>(hit, next, t)));
       stopped += count_true<T, W>(stop);
-      if constexpr (!std::is_same_v<RowSink, NoRowSink>) rows.row(ly, x, hit ? alpha * t : L::broadcast(T(0)));
+      if constexpr (!std::is_same_v<RowSink, NoRowSink>)
+        rows.row(ly, x, L::bits_to_value(L::value_to_bits(alpha * t) & hit));  // 0 where no hit
       if (compact)
         nh += compress_lanes<T, W>(hit, lane_index + typename L::I(ly * TS), hit_buf.p + nh, gauss, hit_buf.gauss + nh, t,
                                    hit_buf.trans + nh);
