@@ -231,6 +231,8 @@ def contention(case: Case, paths, repeats: int) -> dict:
             "one_thread_s": med1["whole"], "two_threads_busy_core_s": med2["whole"],
             "one_thread_busy_core_s": statistics.median(one_busy[(path, "whole")]),
             "ratio": med2["whole"] / med1["whole"], "holds": med2["whole"] / med1["whole"] <= 1.5,
+            # Against the control: what the second thread costs when the busy core slows every thread.
+            "ratio_to_control": med2["whole"] / statistics.median(one_busy[(path, "whole")]),
             "two_threads_busy_core_max_s": max(two[(path, "whole")]),
             "parts_one_thread_s": med1, "parts_two_threads_busy_core_s": med2}
     return out
@@ -241,7 +243,8 @@ def print_contention(c: dict) -> None:
         print(f"contention {path}: 1 thread {r['one_thread_s'] * 1e3:.2f} ms, 2 threads + busy core "
               f"{r['two_threads_busy_core_s'] * 1e3:.2f} ms (max {r['two_threads_busy_core_max_s'] * 1e3:.2f} ms), "
               f"ratio {r['ratio']:.2f} (floor <= {c['floor']}) " + ("holds" if r["holds"] else "FAILS") +
-              f"; control: 1 thread + busy core {r['one_thread_busy_core_s'] * 1e3:.2f} ms", flush=True)
+              f"; control: 1 thread + busy core {r['one_thread_busy_core_s'] * 1e3:.2f} ms "
+              f"(ratio to it {r['ratio_to_control']:.2f})", flush=True)
 
 
 def run(args) -> dict:
@@ -325,12 +328,13 @@ def contention_markdown(c: dict) -> list:
            f"Median of {c['repeats']} interleaved rounds per path; the busy loop is pinned to core {c['busy_core']}; "
            "the 1-thread times are measured first, without it.", "",
            "| path | 1 thread | 2 threads, one core busy | slowest round | ratio | floor | holds | "
-           "control: 1 thread, one core busy |",
-           "|---|---|---|---|---|---|---|---|"]
+           "control: 1 thread, one core busy | ratio to control |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for path, r in c["paths"].items():
+        to_control = r.get("ratio_to_control", r["two_threads_busy_core_s"] / r["one_thread_busy_core_s"])
         out.append(f"| {path} | {ms(r['one_thread_s'])} | {ms(r['two_threads_busy_core_s'])} | "
                    f"{ms(r['two_threads_busy_core_max_s'])} | {r['ratio']:.2f} | ≤ {c['floor']} | "
-                   f"{'yes' if r['holds'] else '**no**'} | {ms(r['one_thread_busy_core_s'])} |")
+                   f"{'yes' if r['holds'] else '**no**'} | {ms(r['one_thread_busy_core_s'])} | {to_control:.2f} |")
     out += ["", "| path | part | 1 thread | 2 threads, one core busy |", "|---|---|---|---|"]
     for path, r in c["paths"].items():
         for k, t1 in r["parts_one_thread_s"].items():

@@ -1,0 +1,65 @@
+"""benchmarks/bench_isa_floors.py: the scalar yardstick renders what geal_splat renders, and a short run
+writes its tables under the chosen name for every ISA path this CPU runs."""
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+
+from script_loader import REPO, load_script
+
+import geal_splat
+
+
+def test_scalar_baseline_gradients_match_geal_splat_backward():
+    """The baseline's backward (dL/d means2d, conics, opacities, colours) equals geal_splat's kernel
+    backward on the same projected Gaussians: the yardstick computes the same thing."""
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+    try:
+        bench = load_script("benchmarks/bench_isa_floors.py")
+        case = bench.Case(bench.build_scene(dict(objects=1, object=2, gaussians=256, channels=3, views=[1])), "RGB")
+    finally:
+        sys.path.remove(os.path.join(REPO, "benchmarks"))
+    assert case.check() < 1e-5
+    ops = torch.ops.geal_splat
+    m2, con, dep, radii = case.projected
+    opac = (case.scene["opacities"] * (radii > 0)).contiguous()
+    col = case.scene["colors"]
+    off, ids = ops.intersect_tiles(m2, con, opac, dep, radii, 112, 112, 16)
+    out = ops.rasterize_to_pixels(m2, con, col, opac, None, None, off, ids, 112, 112, 16, 0, False, True)
+    grads = ops.rasterize_to_pixels_backward(m2, con, col, opac, None, None, off, ids, 112, 112, 16, False,
+                                             case.cot_render.reshape(out[0].shape).contiguous(),
+                                             case.cot_alpha.reshape(out[1].shape).contiguous(), out[4], out[5], out[6])
+    case.base.forward()
+    base = case.base.backward(case.v_out, case.v_alpha)
+    names = ("means2d", "conics", "colors", "opacities")
+    ours = dict(zip(names, (grads[0], grads[1], grads[2], grads[3])))
+    for name in names:
+        ref = base[name]
+        got = ours[name].reshape(ref.shape).numpy()
+        assert np.abs(ref).max() > 0, name
+        scale = max(1.0, float(np.abs(ref).max()))
+        assert np.abs(got - ref).max() <= 1e-4 * scale, name
+    case.base.free()
+
+
+def test_short_run_writes_named_tables_for_every_path(tmp_path):
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+    try:
+        bench = load_script("benchmarks/bench_isa_floors.py")
+        assert bench.main(["--quick", "--repeats", "1", "--contention-repeats", "1", "--out", str(tmp_path),
+                           "--name", "floors_test"]) == 0
+    finally:
+        sys.path.remove(os.path.join(REPO, "benchmarks"))
+    doc = json.loads((tmp_path / "floors_test.json").read_text())
+    paths = geal_splat.build_info()["isa_available"]
+    assert doc["paths"] == paths
+    for scene in doc["scenes"]:
+        assert scene["max_render_diff"] < 1e-5
+        assert {(r["path"], r["pass"]) for r in scene["rows"]} == {(p, q) for p in paths for q in ("fwd", "fwdbwd")}
+        assert all(r["geal_splat_s"] > 0 and r["scalar_s"] > 0 for r in scene["rows"])
+    assert set(doc["contention"]["paths"]) == set(paths)
+    md = (tmp_path / "floors_test.md").read_text()
+    assert "ratio to control" in md and doc["cpu"] in md
+    assert not any(name.endswith(".tmp") or ".tmp" in name for name in os.listdir(tmp_path))
