@@ -6,6 +6,7 @@
 
 #include "checks.h"
 #include "cpu/intersect_cpu.h"
+#include "isa_dispatch.h"
 
 namespace geal_splat {
 
@@ -54,11 +55,14 @@ std::tuple<at::Tensor, at::Tensor> intersect_tiles(const at::Tensor& means2d_in,
     a.radii = radii.data_ptr<int32_t>();
     a.width = width; a.height = height; a.tile_size = tile_size;
     cpu::IntersectScratch scratch;  // the count pass's sorted rectangles, reused by the fill pass
-    cpu::intersect_count(a, counts.data_ptr<int64_t>(), scratch, AtParallelFor{});
+    // The passes of the ISA level in use (isa_dispatch.h): the tile rectangles are vectorised
+    // above the baseline.
+    const auto& kernels = raster_kernels().of<scalar_t>();
+    kernels.intersect_count(a, counts.data_ptr<int64_t>(), scratch, at_parallel_for());
     const int64_t M = cpu::exclusive_scan(counts.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), counts.numel());
     TORCH_CHECK(M < (int64_t(1) << 62), "too many tile intersections: ", M);
     flat_ids = at::empty({M}, means2d.options().dtype(at::kInt));
-    cpu::intersect_fill(a, offsets.data_ptr<int64_t>(), scratch, flat_ids.data_ptr<int32_t>(), AtParallelFor{});
+    kernels.intersect_fill(a, offsets.data_ptr<int64_t>(), scratch, flat_ids.data_ptr<int32_t>(), at_parallel_for());
   });
   return {offsets, flat_ids};
 }

@@ -194,10 +194,11 @@ inline int count_true(typename Lanes<T, W>::M m) {
 template <typename T, int W>
 inline typename Lanes<T, W>::V select_lanes(typename Lanes<T, W>::M m, typename Lanes<T, W>::V a,
                                             typename Lanes<T, W>::V b) {
-  using L = Lanes<T, W>;
 #if GEAL_SPLAT_ISA_LEVEL == 3
   return m ? a : b;
-#elif GEAL_SPLAT_ISA_LEVEL == 2
+#else
+  using L = Lanes<T, W>;
+#if GEAL_SPLAT_ISA_LEVEL == 2
   if constexpr (sizeof(typename L::V) == 32 && sizeof(T) == 4) {
     return __builtin_bit_cast(typename L::V, _mm256_blendv_ps(__builtin_bit_cast(__m256, b),
                                                               __builtin_bit_cast(__m256, a),
@@ -211,6 +212,7 @@ inline typename Lanes<T, W>::V select_lanes(typename Lanes<T, W>::M m, typename 
   }
 #else
   return L::bits_to_value((L::value_to_bits(a) & m) | (L::value_to_bits(b) & ~m));
+#endif
 #endif
 }
 

@@ -1,4 +1,4 @@
-// The compositing and projection kernels of one x86-64 level (or of the build target), as a table of
+// The compositing, projection and binning kernels of one x86-64 level (or of the build target), as a table of
 // entry points.
 // Each table is defined by a kernel unit (cpu/raster_kernels_*.cpp, see raster_kernels_unit.h);
 // the op driver picks one at run time (isa_dispatch.h). Torch-free.
@@ -7,6 +7,7 @@
 #include <cstdint>
 
 #include "cpu/hit_log.h"
+#include "cpu/intersect_cpu.h"
 #include "cpu/parallel_for.h"
 #include "cpu/projection_args.h"
 #include "cpu/raster_args.h"
@@ -32,6 +33,11 @@ struct RasterKernelsOf {
   // and v_quats [S,N,4] + v_scales [S,N,3], or v_covars [S,N,3,3] (the others null).
   void (*project_backward)(const ProjectionArgs<T>& a, const T* v_means2d, const T* v_conics, const T* v_depths,
                            T* v_means, T* v_quats, T* v_scales, T* v_covars, const ParallelFor& pf);
+  // intersect_count (intersect_kernels_cpu.h): counts [I, tiles_y, tiles_x] and the scratch for the fill.
+  void (*intersect_count)(const IntersectArgs<T>& a, int64_t* counts, IntersectScratch& s, const ParallelFor& pf);
+  // intersect_fill: flat_ids [M] from the exclusive scan of the counts.
+  void (*intersect_fill)(const IntersectArgs<T>& a, const int64_t* offsets, const IntersectScratch& s,
+                         int32_t* flat_ids, const ParallelFor& pf);
 };
 
 // float64 renders (gradchecks, tests) run the baseline's kernels on every path: compiling them once

@@ -1,5 +1,5 @@
-// The body of a kernel unit (raster_kernels_{baseline,avx2,avx512}.cpp): the compositing kernels
-// compiled for one x86-64 level and exported as a RasterKernels table (float32 per level; the
+// The body of a kernel unit (raster_kernels_{baseline,avx2,avx512}.cpp): the compositing, projection
+// and binning kernels compiled for one x86-64 level and exported as a RasterKernels table (float32 per level; the
 // float64 ones only in the baseline unit, see raster_kernels.h). The unit defines, before
 // including this, GEAL_SPLAT_ISA_LEVEL (simd_target.h), GEAL_SPLAT_KERNEL_TABLE (the table's name),
 // GEAL_SPLAT_KERNEL_NAME (its path name) and, above the baseline, GEAL_SPLAT_KERNEL_TARGET (the
@@ -52,6 +52,7 @@
 GEAL_SPLAT_KERNEL_TARGET
 #endif
 
+#include "cpu/intersect_kernels_cpu.h"
 #include "cpu/projection_cpu.h"
 #include "cpu/rasterize_cpu.h"
 
@@ -83,18 +84,31 @@ void project_backward_entry(const ProjectionArgs<T>& a, const T* v_means2d, cons
   projection_backward(a, v_means2d, v_conics, v_depths, v_means, v_quats, v_scales, v_covars, pf);
 }
 
+template <typename T>
+void intersect_count_entry(const IntersectArgs<T>& a, int64_t* counts, IntersectScratch& s, const ParallelFor& pf) {
+  intersect_count(a, counts, s, pf);
+}
+
+template <typename T>
+void intersect_fill_entry(const IntersectArgs<T>& a, const int64_t* offsets, const IntersectScratch& s,
+                          int32_t* flat_ids, const ParallelFor& pf) {
+  intersect_fill(a, offsets, s, flat_ids, pf);
+}
+
 }  // namespace GEAL_SPLAT_ISA_NS
 
 #if !defined(GEAL_SPLAT_KERNEL_TARGET)
 extern const RasterKernelsOf<double> kRasterKernelsFloat64;
-const RasterKernelsOf<double> kRasterKernelsFloat64 = {&forward_entry<double>, &backward_entry<double>,
-                                                       &project_forward_entry<double>, &project_backward_entry<double>};
+const RasterKernelsOf<double> kRasterKernelsFloat64 = {&forward_entry<double>,         &backward_entry<double>,
+                                                       &project_forward_entry<double>, &project_backward_entry<double>,
+                                                       &intersect_count_entry<double>, &intersect_fill_entry<double>};
 #endif
 
 extern const RasterKernels GEAL_SPLAT_KERNEL_TABLE;
 const RasterKernels GEAL_SPLAT_KERNEL_TABLE = {
     GEAL_SPLAT_KERNEL_NAME,
-    {&forward_entry<float>, &backward_entry<float>, &project_forward_entry<float>, &project_backward_entry<float>},
+    {&forward_entry<float>, &backward_entry<float>, &project_forward_entry<float>, &project_backward_entry<float>,
+     &intersect_count_entry<float>, &intersect_fill_entry<float>},
     &kRasterKernelsFloat64,
 };
 

@@ -26,6 +26,7 @@
 #include "cpu/constants.h"
 #include "cpu/fast_exp.h"
 #include "cpu/intersect_cpu.h"
+#include "cpu/intersect_kernels_cpu.h"
 #include "cpu/projection_cpu.h"
 #include "cpu/rasterize_cpu.h"
 
