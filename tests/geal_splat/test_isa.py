@@ -1,4 +1,4 @@
-"""The ISA paths of the compositing and projection kernels (baseline / avx2 / avx512, csrc/isa_dispatch.h).
+"""The ISA paths of the compositing, projection and binning kernels (baseline / avx2 / avx512, csrc/isa_dispatch.h).
 
 Forcing a path (GEAL_SPLAT_ISA at import, geal_splat.set_isa after), its errors, the paths'
 agreement with each other and with the float64 oracle in float32, bitwise thread-count determinism
@@ -156,6 +156,36 @@ def test_projection_runs_on_the_path_and_agrees_with_the_baseline(path, covars):
 
 
 @pytest.mark.parametrize("path", per_path())
+def test_binning_runs_on_the_path_and_lists_what_the_baseline_lists(path):
+    # The tile binning is one of each level's kernels (vectorised rectangles and thresholds above the
+    # baseline): on a fixed scene every path lists the same (tile, Gaussian) entries in the same
+    # order as the baseline's scalar passes, and 1 and 2 threads agree bit for bit (12 images x 3000
+    # Gaussians: above kIntersectSerialPairs, so the images run in parallel chunks on 2 threads).
+    s = make_scene(batch=(2,), n=3000, n_cams=6, d=3, width=80, height=72, dtype=torch.float32, seed=13,
+                   spread=1.5, scale=(0.005, 0.08))
+    with torch.no_grad():
+        m2, con, dep, radii = OPS.projection_ewa(s["means"], s["quats"], s["scales"], None, s["viewmats"], s["Ks"],
+                                                 80, 72, 0.3, 0.01, 1e10)
+    I, N = 12, 3000
+    args = (m2.reshape(I, N, 2), con.reshape(I, N, 3), s["opacities"], dep.reshape(I, N),
+            radii.amax(-1).reshape(I, N), 80, 72, 16)
+
+    def run(threads):
+        old = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            return OPS.intersect_tiles(*args)
+        finally:
+            torch.set_num_threads(old)
+
+    base_offsets, base_ids = on_path("baseline", lambda: run(1))
+    assert base_ids.numel() > 2 * int((radii.amax(-1) > 0).sum())  # many Gaussians span several tiles
+    for threads in (1, 2):
+        offsets, ids = on_path(path, lambda: run(threads))
+        assert torch.equal(offsets, base_offsets) and torch.equal(ids, base_ids)
+
+
+@pytest.mark.parametrize("path", per_path())
 def test_thread_count_does_not_change_a_bit(path):
     # Large enough to run in parallel chunks (above RasterArgs::kSerialWork): 12 images, 96^2.
     s = make_scene(batch=(2,), n=1500, n_cams=6, d=6, width=96, height=96, dtype=torch.float32, seed=5,
@@ -203,6 +233,7 @@ def test_no_instruction_above_the_baseline_outside_the_dispatched_kernels():
     text = subprocess.run(["objdump", "-d", "-C", "--no-show-raw-insn", so], capture_output=True, text=True,
                           check=True).stdout
     wide_kernels, offenders, name = 0, set(), None
+    wide_ops = set()  # which kernels of a wide level use its registers
     for line in text.splitlines():
         m = FUNC.match(line)
         if m:
@@ -211,7 +242,17 @@ def test_no_instruction_above_the_baseline_outside_the_dispatched_kernels():
         if name and WIDE.search(line):
             if "isa_avx2::" in name or "isa_avx512::" in name:
                 wide_kernels += 1
+                level = "avx2" if "isa_avx2::" in name else "avx512"
+                for op in ("tile_rects", "blend_gaussian", "projection_forward", "backward_tile"):
+                    if f"isa_{level}::{op}" in name:
+                        wide_ops.add((level, op))
             else:
                 offenders.add(name)
     assert wide_kernels > 1000  # the kernels were found, and they do use the wide units
     assert not offenders, sorted(offenders)[:20]
+    # The binning's vector rectangles, the blend, the projection and the backward of each wide level
+    # are compiled for it (the binning was compiled out of the portable build once: no __AVX__ there).
+    for level in ("avx2", "avx512"):
+        if level in COMPILED:
+            for op in ("tile_rects", "blend_gaussian", "projection_forward", "backward_tile"):
+                assert (level, op) in wide_ops, f"{op} of isa_{level} uses no {level} register"
