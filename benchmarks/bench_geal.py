@@ -851,14 +851,9 @@ def plot_step_split(timing: dict, path: str) -> None:
     plt.close(figure)
 
 
-def write_atomic(path: str, text: str) -> None:
-    from geal.atomic import atomic_write
-
-    with atomic_write(path, "w", encoding="utf-8") as handle:
-        handle.write(text)
-
-
 def main(argv=None) -> int:
+    from geal.atomic import atomic_write_text
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--part", choices=("all", "accuracy", "timing"), default="all")
     parser.add_argument("--work", default=os.path.join(tempfile.gettempdir(), "geal-bench-work"),
@@ -951,7 +946,7 @@ def main(argv=None) -> int:
         plot_accuracy(results["accuracy"], os.path.join(args.out, "bench_geal_accuracy.png"))
         plot_corruptions(results["accuracy"], os.path.join(args.out, "bench_geal_corruptions.png"))
     results["date_utc"] = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
-    write_atomic(json_path, json.dumps(results, indent=2) + "\n")
+    atomic_write_text(json_path, json.dumps(results, indent=2) + "\n")
 
     from geal.pipeline_timing import timing_markdown
 
@@ -971,7 +966,7 @@ def main(argv=None) -> int:
         sections.append(accuracy_markdown(results["accuracy"]))
         sections.append("![accuracy](bench_geal_accuracy.png)\n\n![corruptions](bench_geal_corruptions.png)\n")
     text = "\n".join(sections)
-    write_atomic(os.path.join(args.out, "bench_geal.md"), text)
+    atomic_write_text(os.path.join(args.out, "bench_geal.md"), text)
     print(text)
     return 0
 

@@ -227,12 +227,13 @@ def contention(case: Case, paths, repeats: int) -> dict:
     for path in paths:
         med1 = {k: statistics.median(one[(path, k)]) for k in parts}
         med2 = {k: statistics.median(two[(path, k)]) for k in parts}
+        control = statistics.median(one_busy[(path, "whole")])
         out["paths"][path] = {
             "one_thread_s": med1["whole"], "two_threads_busy_core_s": med2["whole"],
-            "one_thread_busy_core_s": statistics.median(one_busy[(path, "whole")]),
+            "one_thread_busy_core_s": control,
             "ratio": med2["whole"] / med1["whole"], "holds": med2["whole"] / med1["whole"] <= 1.5,
             # Against the control: what the second thread costs when the busy core slows every thread.
-            "ratio_to_control": med2["whole"] / statistics.median(one_busy[(path, "whole")]),
+            "ratio_to_control": med2["whole"] / control,
             "two_threads_busy_core_max_s": max(two[(path, "whole")]),
             "parts_one_thread_s": med1, "parts_two_threads_busy_core_s": med2}
     return out
@@ -331,10 +332,9 @@ def contention_markdown(c: dict) -> list:
            "control: 1 thread, one core busy | ratio to control |",
            "|---|---|---|---|---|---|---|---|---|"]
     for path, r in c["paths"].items():
-        to_control = r.get("ratio_to_control", r["two_threads_busy_core_s"] / r["one_thread_busy_core_s"])
         out.append(f"| {path} | {ms(r['one_thread_s'])} | {ms(r['two_threads_busy_core_s'])} | "
                    f"{ms(r['two_threads_busy_core_max_s'])} | {r['ratio']:.2f} | ≤ {c['floor']} | "
-                   f"{'yes' if r['holds'] else '**no**'} | {ms(r['one_thread_busy_core_s'])} | {to_control:.2f} |")
+                   f"{'yes' if r['holds'] else '**no**'} | {ms(r['one_thread_busy_core_s'])} | {r['ratio_to_control']:.2f} |")
     out += ["", "| path | part | 1 thread | 2 threads, one core busy |", "|---|---|---|---|"]
     for path, r in c["paths"].items():
         for k, t1 in r["parts_one_thread_s"].items():
@@ -342,15 +342,9 @@ def contention_markdown(c: dict) -> list:
     return out
 
 
-def write_atomic(path: str, text: str) -> None:
-    """Write through a temporary file and a rename, so an interrupted run never leaves half a table."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def main(argv=None) -> int:
+    from geal.atomic import atomic_write_text
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7, help="interleaved rounds per scene (median)")
     ap.add_argument("--quick", action="store_true", help="skip the GEAL batch")
@@ -364,17 +358,17 @@ def main(argv=None) -> int:
     doc = run(args)
     os.makedirs(args.out, exist_ok=True)
     if args.contention_only:
-        write_atomic(os.path.join(args.out, "isa_contention.json"), json.dumps(doc, indent=1))
+        atomic_write_text(os.path.join(args.out, "isa_contention.json"), json.dumps(doc, indent=1))
         md = "\n".join([f"# (b) under contention ({doc['started']})", "",
                          f"CPU: **{doc['cpu']}**; torch {doc['torch']}; 1-minute load average "
                          f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end."]
                         + contention_markdown(doc["contention"])) + "\n"
-        write_atomic(os.path.join(args.out, "isa_contention.md"), md)
+        atomic_write_text(os.path.join(args.out, "isa_contention.md"), md)
         print(md)
         return 0
-    write_atomic(os.path.join(args.out, f"{args.name}.json"), json.dumps(doc, indent=1))
+    atomic_write_text(os.path.join(args.out, f"{args.name}.json"), json.dumps(doc, indent=1))
     md = markdown(doc)
-    write_atomic(os.path.join(args.out, f"{args.name}.md"), md)
+    atomic_write_text(os.path.join(args.out, f"{args.name}.md"), md)
     print(md)
     return 0
 

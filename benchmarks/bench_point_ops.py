@@ -17,7 +17,6 @@ import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 
 import torch
@@ -26,6 +25,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 sys.path.insert(0, os.path.dirname(HERE))
 
+from geal.atomic import atomic_save, atomic_write_text  # noqa: E402
 from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points,  # noqa: E402
                                    three_nn_interpolate)
 
@@ -179,13 +179,6 @@ def bench_model(repeats: int) -> list[dict]:
     return rows
 
 
-def write_atomic(path: str, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp-")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def to_markdown(result: dict) -> str:
     lines = [f"# Point ops and model timings", "",
              f"Machine: {result['machine']}; torch {result['torch']}, {result['threads']} thread(s); "
@@ -228,11 +221,8 @@ def plot(result: dict, path: str) -> None:
     ax.legend()
     ax.set_title(f"Point ops, {result['threads']} thread(s)")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp-", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=120)
+    atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def main(argv=None) -> int:
@@ -257,8 +247,8 @@ def main(argv=None) -> int:
         result["ops"] = bench_ops(args.repeats)
     if args.part in ("model", "all"):
         result["model"] = bench_model(max(1, args.repeats - 2))
-    write_atomic(base + ".json", json.dumps(result, indent=2))
-    write_atomic(base + ".md", to_markdown(result))
+    atomic_write_text(base + ".json", json.dumps(result, indent=2))
+    atomic_write_text(base + ".md", to_markdown(result))
     plot(result, base + ".png")
     print(f"wrote {base}.json, .md, .png")
     return 0

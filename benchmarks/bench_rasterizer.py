@@ -362,15 +362,10 @@ def measure_sgemm(threads: int) -> float:
     return float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
 
 
-def write_atomic(path: str, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp_")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def run_all(args) -> dict:
     from tqdm import tqdm
+
+    from geal.atomic import atomic_write_text
 
     os.makedirs(args.out, exist_ok=True)
     json_path = os.path.join(args.out, "bench_rasterizer.json")
@@ -412,7 +407,7 @@ def run_all(args) -> dict:
             except subprocess.TimeoutExpired:
                 record["skip" if cfg["impl"] == "oracle" else "error"] = f"stopped after {timeout:.0f} s (time budget)"
                 doc["runs"].append(record)
-                write_atomic(json_path, json.dumps(doc, indent=1))
+                atomic_write_text(json_path, json.dumps(doc, indent=1))
                 continue
             lines = [l for l in proc.stdout.splitlines() if l.startswith("RESULT ")]
             if proc.returncode == 0 and lines:
@@ -421,9 +416,9 @@ def run_all(args) -> dict:
                 record["error"] = (proc.stderr or proc.stdout)[-2000:]
                 tqdm.write(f"error in {cfg['label']} ({cfg['impl']} {cfg['pass']}): {record['error'][-300:]}")
         doc["runs"].append(record)
-        write_atomic(json_path, json.dumps(doc, indent=1))  # resumable after every configuration
+        atomic_write_text(json_path, json.dumps(doc, indent=1))  # resumable after every configuration
     doc["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
-    write_atomic(json_path, json.dumps(doc, indent=1))
+    atomic_write_text(json_path, json.dumps(doc, indent=1))
     return doc
 
 

@@ -57,6 +57,12 @@ def atomic_write(path, mode: str = "w", durable: bool = False, **open_kwargs):
                 os.fsync(handle.fileno())
 
 
+def atomic_write_text(path, text: str, encoding: str = "utf-8") -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_write`): the benchmarks' tables and JSON."""
+    with atomic_write(path, "w", encoding=encoding) as handle:
+        handle.write(text)
+
+
 def atomic_save(path, write: Callable[[str], object]) -> Path:
     """Atomic version of a library's own writer that wants a file name (``torch.save``,
     ``Figure.savefig``): ``write(tmp_name)`` fills the temporary file, which then replaces ``path``.
