@@ -11,16 +11,23 @@ from script_loader import REPO, load_script
 
 import geal_splat
 
+BENCHMARKS = os.path.join(REPO, "benchmarks")
+
+
+def run_with_benchmarks_importable(fn):
+    """fn(bench_isa_floors module), with benchmarks/ on sys.path (the script imports its siblings)."""
+    sys.path.insert(0, BENCHMARKS)
+    try:
+        return fn(load_script("benchmarks/bench_isa_floors.py"))
+    finally:
+        sys.path.remove(BENCHMARKS)
+
 
 def test_scalar_baseline_gradients_match_geal_splat_backward():
     """The baseline's backward (dL/d means2d, conics, opacities, colours) equals geal_splat's kernel
     backward on the same projected Gaussians: the yardstick computes the same thing."""
-    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
-    try:
-        bench = load_script("benchmarks/bench_isa_floors.py")
-        case = bench.Case(bench.build_scene(dict(objects=1, object=2, gaussians=256, channels=3, views=[1])), "RGB")
-    finally:
-        sys.path.remove(os.path.join(REPO, "benchmarks"))
+    scene = dict(objects=1, object=2, gaussians=256, channels=3, views=[1])
+    case = run_with_benchmarks_importable(lambda bench: bench.Case(bench.build_scene(scene), "RGB"))
     assert case.check() < 1e-5
     ops = torch.ops.geal_splat
     m2, con, dep, radii = case.projected
@@ -34,7 +41,7 @@ def test_scalar_baseline_gradients_match_geal_splat_backward():
     case.base.forward()
     base = case.base.backward(case.v_out, case.v_alpha)
     names = ("means2d", "conics", "colors", "opacities")
-    ours = dict(zip(names, (grads[0], grads[1], grads[2], grads[3])))
+    ours = dict(zip(names, grads[:4]))
     for name in names:
         ref = base[name]
         got = ours[name].reshape(ref.shape).numpy()
@@ -45,13 +52,8 @@ def test_scalar_baseline_gradients_match_geal_splat_backward():
 
 
 def test_short_run_writes_named_tables_for_every_path(tmp_path):
-    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
-    try:
-        bench = load_script("benchmarks/bench_isa_floors.py")
-        assert bench.main(["--quick", "--repeats", "1", "--contention-repeats", "1", "--out", str(tmp_path),
-                           "--name", "floors_test"]) == 0
-    finally:
-        sys.path.remove(os.path.join(REPO, "benchmarks"))
+    argv = ["--quick", "--repeats", "1", "--contention-repeats", "1", "--out", str(tmp_path), "--name", "floors_test"]
+    assert run_with_benchmarks_importable(lambda bench: bench.main(argv)) == 0
     doc = json.loads((tmp_path / "floors_test.json").read_text())
     paths = geal_splat.build_info()["isa_available"]
     assert doc["paths"] == paths
@@ -62,4 +64,4 @@ def test_short_run_writes_named_tables_for_every_path(tmp_path):
     assert set(doc["contention"]["paths"]) == set(paths)
     md = (tmp_path / "floors_test.md").read_text()
     assert "ratio to control" in md and doc["cpu"] in md
-    assert not any(name.endswith(".tmp") or ".tmp" in name for name in os.listdir(tmp_path))
+    assert not any(".tmp" in name for name in os.listdir(tmp_path))

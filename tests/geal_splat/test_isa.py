@@ -232,6 +232,9 @@ def test_no_instruction_above_the_baseline_outside_the_dispatched_kernels():
         pytest.skip("no x86-64 kernel levels in this build")
     text = subprocess.run(["objdump", "-d", "-C", "--no-show-raw-insn", so], capture_output=True, text=True,
                           check=True).stdout
+    # The binning's vector rectangles, the blend, the projection and the backward of each wide level
+    # are compiled for it (the binning was compiled out of the portable build once: no __AVX__ there).
+    kernels = ("tile_rects", "blend_gaussian", "projection_forward", "backward_tile")
     wide_kernels, offenders, name = 0, set(), None
     wide_ops = set()  # which kernels of a wide level use its registers
     for line in text.splitlines():
@@ -243,16 +246,14 @@ def test_no_instruction_above_the_baseline_outside_the_dispatched_kernels():
             if "isa_avx2::" in name or "isa_avx512::" in name:
                 wide_kernels += 1
                 level = "avx2" if "isa_avx2::" in name else "avx512"
-                for op in ("tile_rects", "blend_gaussian", "projection_forward", "backward_tile"):
+                for op in kernels:
                     if f"isa_{level}::{op}" in name:
                         wide_ops.add((level, op))
             else:
                 offenders.add(name)
     assert wide_kernels > 1000  # the kernels were found, and they do use the wide units
     assert not offenders, sorted(offenders)[:20]
-    # The binning's vector rectangles, the blend, the projection and the backward of each wide level
-    # are compiled for it (the binning was compiled out of the portable build once: no __AVX__ there).
     for level in ("avx2", "avx512"):
         if level in COMPILED:
-            for op in ("tile_rects", "blend_gaussian", "projection_forward", "backward_tile"):
+            for op in kernels:
                 assert (level, op) in wide_ops, f"{op} of isa_{level} uses no {level} register"
