@@ -65,3 +65,15 @@ def test_short_run_writes_named_tables_for_every_path(tmp_path):
     md = (tmp_path / "floors_test.md").read_text()
     assert "ratio to control" in md and doc["cpu"] in md
     assert not any(".tmp" in name for name in os.listdir(tmp_path))
+
+
+def test_compare_builds_times_each_checkout_in_its_own_process(capsys):
+    """benchmarks/compare_builds.py: every checkout is timed with its own geal_splat (the script
+    refuses a process that imported another one), and the table gives each one's ratio to the first."""
+    compare = load_script("benchmarks/compare_builds.py")
+    assert compare.main([REPO, REPO, "--rounds", "1", "--calls", "3", "--cases", "b:fwd"]) == 0
+    out = capsys.readouterr().out
+    assert "CPU:" in out
+    row = next(line for line in out.splitlines() if line.startswith("| b:fwd |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert len(cells) == 3 and cells[1].endswith(" ms") and cells[2].endswith("×)")
