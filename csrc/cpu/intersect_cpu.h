@@ -68,6 +68,20 @@ inline bool pixel_range(double m, double r, int64_t lo, int64_t hi, int64_t& p0,
   return true;
 }
 
+// The pixel span of pixel_range before its clip: [p0, p1] = [ceil(m - r - 1/2), floor(m + r - 1/2)],
+// clamped to [-1, size] so that it fits an int32 and clipping it to any [lo, hi] inside [0, size - 1]
+// gives pixel_range's answer (empty where pixel_range is false). p0 > p1 when empty (NaN included).
+inline void pixel_span(double m, double r, int64_t size, int32_t& p0, int32_t& p1) {
+  const double j0 = std::ceil(m - r - 0.5), j1 = std::floor(m + r - 0.5);
+  if (!(j0 <= j1)) {
+    p0 = 1;
+    p1 = 0;
+    return;
+  }
+  p0 = int32_t(std::clamp(j0, -1.0, double(size)));
+  p1 = int32_t(std::clamp(j1, -1.0, double(size)));
+}
+
 // Tile rectangle [x0, x1) x [y0, y1) of one Gaussian, in tiles.
 struct TileRect {
   int32_t x0, x1, y0, y1;

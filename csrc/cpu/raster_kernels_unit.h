@@ -6,7 +6,7 @@
 // target pragma, as _Pragma("GCC target(...)"): a #pragma line does not expand macros).
 //
 // Why a target pragma and not per-file -m flags: everything this unit instantiates from the C++
-// library and from the portable headers (std::vector, the hit log, the tile lists) is compiled in
+// library and from the portable headers (std::vector, the hit log, the argument types) is compiled in
 // the other units too, and the linker keeps one copy of each; under per-file flags that copy could
 // be this unit's AVX-512 code, called from portable code on any CPU. Headers included before the
 // pragma keep the default target in every unit (templates take the target of their definition),
@@ -45,7 +45,6 @@
 #include "cpu/projection_args.h"
 #include "cpu/raster_args.h"
 #include "cpu/raster_kernels.h"
-#include "cpu/tile_list.h"
 
 #if defined(GEAL_SPLAT_KERNEL_TARGET)
 #pragma GCC push_options
@@ -54,6 +53,7 @@ GEAL_SPLAT_KERNEL_TARGET
 
 #include "cpu/intersect_kernels_cpu.h"
 #include "cpu/projection_cpu.h"
+#include "cpu/tile_list.h"
 #include "cpu/rasterize_cpu.h"
 
 namespace geal_splat {

@@ -54,6 +54,40 @@ struct RowAccumulator {
   }
 };
 
+// Writes a row-mode tile (planar accumulator [kD (+ depth), TS * TS], see RowAccumulator) to the
+// interleaved outputs: a compile-time channel loop over each image row's contiguous pixels, and the
+// background and depth tests hoisted out of it (the per-pixel loop over a run-time D was a sixth of
+// the 2048-Gaussian forward's compositing time outside the blend).
+template <typename T, int TS, int kD>
+void write_planar_tile(const RasterArgs<T>& a, const T* planar, const TileState<T, TS>& st, int64_t image, int64_t x0,
+                       int64_t y0, int64_t tw, int64_t th, const T* bg, T* out_colors, T* out_alphas) {
+  const bool depth = a.has_depth();
+  const int64_t Dout = kD + (depth ? 1 : 0);
+  for (int64_t ly = 0; ly < th; ++ly) {
+    const int64_t pix0 = image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS);
+    T* o = out_colors + pix0 * Dout;
+    T* oa = out_alphas + pix0;
+    const T* row = planar + ly * TS;
+    if (!bg && !depth) {
+      for (int64_t lx = 0; lx < tw; ++lx) {
+        for (int d = 0; d < kD; ++d) o[lx * kD + d] = row[d * TS * TS + lx];
+        oa[lx] = T(1) - st.final_trans(ly * TS + lx);
+      }
+      continue;
+    }
+    for (int64_t lx = 0; lx < tw; ++lx) {
+      const T trans = st.final_trans(ly * TS + lx), alpha = T(1) - trans;
+      T* op = o + lx * Dout;
+      for (int d = 0; d < kD; ++d) op[d] = row[d * TS * TS + lx] + (bg ? trans * bg[d] : T(0));
+      if (depth) {
+        const T dsum = row[kD * TS * TS + lx];
+        op[kD] = a.expected_depth ? dsum / std::max(alpha, T(kExpectedDepthMinAlpha)) : dsum;
+      }
+      oa[lx] = alpha;
+    }
+  }
+}
+
 // One tile size (TS) and channel count class (kD, see channels.h) of the forward.
 template <typename T, int TS, int kD, typename ParallelFor>
 void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t K, T* out_colors,
@@ -88,16 +122,17 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
         std::fill(acc.begin(), acc.begin() + (th * TS) * Dp, T(0));
         std::fill(accd.begin(), accd.end(), T(0));
       }
-      for (int64_t ly = 0; ly < th; ++ly)
-        for (int64_t lx = 0; lx < tw; ++lx) {
-          const int64_t p = ly * TS + lx;
-          pix[p] = image_pixel<TS>(image, a.height, a.width, x0, y0, p);
-          if (K > 0) {
-            std::fill(topk_ids + pix[p] * K, topk_ids + (pix[p] + 1) * K, int32_t(-1));
-            std::fill(topk_weights + pix[p] * K, topk_weights + (pix[p] + 1) * K, T(0));
-            kcount[p] = 0;
+      if (!row_mode)
+        for (int64_t ly = 0; ly < th; ++ly)
+          for (int64_t lx = 0; lx < tw; ++lx) {
+            const int64_t p = ly * TS + lx;
+            pix[p] = image_pixel<TS>(image, a.height, a.width, x0, y0, p);
+            if (K > 0) {
+              std::fill(topk_ids + pix[p] * K, topk_ids + (pix[p] + 1) * K, int32_t(-1));
+              std::fill(topk_weights + pix[p] * K, topk_weights + (pix[p] + 1) * K, T(0));
+              kcount[p] = 0;
+            }
           }
-        }
       const T px0 = T(x0) + T(0.5), py0 = T(y0) + T(0.5);
       const int64_t e0 = a.tile_offsets[item];
       const int64_t item_hits0 = chunk ? chunk->size : 0;
@@ -132,23 +167,22 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
         if (!log->add(chunk->size - item_hits0)) chunk = nullptr;
       }
       const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
+      if (row_mode) {
+        if constexpr (kD > 0) write_planar_tile<T, TS, kD>(a, planar.data(), st, image, x0, y0, tw, th, bg, out_colors, out_alphas);
+        continue;
+      }
       for (int64_t ly = 0; ly < th; ++ly)
         for (int64_t lx = 0; lx < tw; ++lx) {
           const int64_t p = ly * TS + lx;
           const T trans = st.final_trans(p), alpha = T(1) - trans;
           T* o = out_colors + pix[p] * Dout;
-          if (row_mode) {
-            for (int64_t d = 0; d < D; ++d) o[d] = planar[d * TS * TS + p] + (bg ? trans * bg[d] : T(0));
+          const T* src = acc.data() + p * Dp;
+          if (bg) {
+            for (int64_t d = 0; d < D; ++d) o[d] = src[d] + trans * bg[d];
           } else {
-            const T* src = acc.data() + p * Dp;
-            if (bg) {
-              for (int64_t d = 0; d < D; ++d) o[d] = src[d] + trans * bg[d];
-            } else {
-              std::copy(src, src + D, o);
-            }
+            std::copy(src, src + D, o);
           }
-          const T dsum = row_mode ? planar[D * TS * TS + p] : accd[p];
-          if (depth) o[D] = a.expected_depth ? dsum / std::max(alpha, T(kExpectedDepthMinAlpha)) : dsum;
+          if (depth) o[D] = a.expected_depth ? accd[p] / std::max(alpha, T(kExpectedDepthMinAlpha)) : accd[p];
           out_alphas[pix[p]] = alpha;
         }
     }

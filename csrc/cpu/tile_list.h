@@ -1,43 +1,73 @@
 // One tile's Gaussians gathered into contiguous arrays (structure of arrays) in blend order, with
-// the pixel box of each inside the tile. Shared by the forward and the backward tile passes.
+// the pixel box of each inside the tile. Shared by the forward and the backward tile passes, and
+// compiled per ISA level (in the level's namespace, after the kernel unit's target pragma): the
+// gather and the extents are a sixth of a small-footprint forward.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "cpu/intersect_cpu.h"
 #include "cpu/raster_args.h"
+#include "cpu/simd_target.h"
 
 namespace geal_splat {
 namespace cpu {
+inline namespace GEAL_SPLAT_ISA_NS {
 
-// Per (image, Gaussian) constants of the blend: the sigma threshold beyond which alpha < 1/255 for
-// sure, and the half extents of that region in pixels (the same conservative extent as the binning).
-// Computed once per call: a Gaussian sits in several tiles, and log / sqrt per tile entry cost more
-// than the blending of a small Gaussian.
+// What the blend reads of one (image, Gaussian) pair, in one record: the 2D mean, conic, opacity and
+// depth, the sigma threshold beyond which alpha < 1/255 for sure, and the image pixels whose centres
+// lie within that region (the binning's conservative extent): [px0, px1] x [py0, py1], inclusive,
+// clamped to [-1, width] x [-1, height] (pixel_span), px0 > px1 when empty, culled (opacity < 1/255)
+// or the conic is not positive definite. The tile gather visits Gaussians in depth order, random in
+// memory: from one 64-byte record it reads one cache line per entry, where the separate input
+// arrays cost one each (and the extents' log, square roots and roundings would cost more per tile
+// entry than blending a small Gaussian).
+template <typename T>
+struct alignas(64) GaussianRecord {
+  T mx, my, qa, qb, qc, op, z, thr;
+  int32_t px0, px1, py0, py1;
+};
+static_assert(sizeof(GaussianRecord<float>) == 64);
+
+// The records of every (image, Gaussian) pair of one call, computed once: a Gaussian sits in
+// several tiles.
 template <typename T>
 struct GaussianExtents {
-  std::vector<T> thr;          // [I * N]; < 0 when culled (opacity < 1/255)
-  std::vector<double> rx, ry;  // [I * N]; rx < 0 when the conic is not positive definite
+  std::unique_ptr<GaussianRecord<T>[]> rec;  // [I * N]
 
   template <typename ParallelFor>
   void compute(const RasterArgs<T>& a, ParallelFor&& pf) {
     const int64_t total = a.I * a.N;
-    thr.resize(total);
-    rx.resize(total);
-    ry.resize(total);
+    rec.reset(new GaussianRecord<T>[std::max<int64_t>(total, 1)]);  // default-initialised: no zeroing
     // Inline below kIntersectSerialPairs (image, Gaussian) pairs (a log and a square root each).
     const int64_t grain =
         total < kIntersectSerialPairs ? std::max<int64_t>(a.I, 1) : std::max<int64_t>(1, 8192 / std::max<int64_t>(a.N, 1));
     pf(a.I, grain, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
         const T* op = a.opacities + a.opacity_row(i) * a.N;
+        const T* dep = a.has_depth() ? a.depths + i * a.N : nullptr;
         for (int64_t n = 0; n < a.N; ++n) {
           const int64_t in = i * a.N + n;
+          GaussianRecord<T>& r = rec[in];
+          r.mx = a.means2d[in * 2 + 0];
+          r.my = a.means2d[in * 2 + 1];
+          r.qa = a.conics[in * 3 + 0];
+          r.qb = a.conics[in * 3 + 1];
+          r.qc = a.conics[in * 3 + 2];
+          r.op = op[n];
+          r.z = dep ? dep[n] : T(0);
           const double L = sigma_threshold(op[n]);
-          thr[in] = T(L);
-          if (!conic_extent(a.conics[in * 3 + 0], a.conics[in * 3 + 1], a.conics[in * 3 + 2], L, rx[in], ry[in]))
-            rx[in] = ry[in] = -1.0;
+          r.thr = T(L);
+          r.px0 = r.py0 = 1;
+          r.px1 = r.py1 = 0;
+          double rx, ry;
+          if (conic_extent(r.qa, r.qb, r.qc, L, rx, ry)) {
+            pixel_span(r.mx, rx, a.width, r.px0, r.px1);
+            pixel_span(r.my, ry, a.height, r.py0, r.py1);
+          }
         }
       }
     });
@@ -53,8 +83,9 @@ struct TileList {
   std::vector<int32_t> bx0, bx1, by0, by1;
   int64_t size = 0;
 
-  // Entries [begin, end) of flat_ids, all in `image`. Without extents (a backward reading the
-  // forward's hit log needs no blend), thr and the boxes are left unset.
+  // Entries [begin, end) of flat_ids, all in `image`, from the call's records. Without them (a
+  // backward reading the forward's hit log needs no blend), from the input arrays, and thr and the
+  // boxes are left unset.
   void gather(const RasterArgs<T>& a, const GaussianExtents<T>* ext, int64_t image, int64_t begin, int64_t end,
               int64_t tx0, int64_t ty0, int64_t tw, int64_t th) {
     size = end - begin;
@@ -62,33 +93,54 @@ struct TileList {
     for (auto* v : {&id, &bx0, &bx1, &by0, &by1}) v->resize(size);
     col.resize(size);
     const T* colors = a.D > 0 ? a.colors + a.color_row(image) * a.N * a.D : nullptr;
-    const T* opac = a.opacities + a.opacity_row(image) * a.N;
-    const T* dep = a.has_depth() ? a.depths + image * a.N : nullptr;
-    for (int64_t k = 0; k < size; ++k) {
-      const int64_t n = a.flat_ids[begin + k];
-      const int64_t in = image * a.N + n;
-      id[k] = int32_t(n);
-      mx[k] = a.means2d[in * 2 + 0];
-      my[k] = a.means2d[in * 2 + 1];
-      qa[k] = a.conics[in * 3 + 0];
-      qb[k] = a.conics[in * 3 + 1];
-      qc[k] = a.conics[in * 3 + 2];
-      op[k] = opac[n];
-      z[k] = dep ? dep[n] : T(0);
-      col[k] = colors ? colors + n * a.D : nullptr;
-      if (!ext) continue;
-      thr[k] = ext->thr[in];
-      int64_t x0, x1, y0, y1;
-      if (ext->rx[in] >= 0 && pixel_range(mx[k], ext->rx[in], tx0, tx0 + tw - 1, x0, x1) &&
-          pixel_range(my[k], ext->ry[in], ty0, ty0 + th - 1, y0, y1)) {
-        bx0[k] = int32_t(x0 - tx0); bx1[k] = int32_t(x1 - tx0);
-        by0[k] = int32_t(y0 - ty0); by1[k] = int32_t(y1 - ty0);
-      } else {
-        bx0[k] = 1; bx1[k] = 0; by0[k] = 1; by1[k] = 0;
+    const int32_t* ids = a.flat_ids + begin;
+    if (!ext) {
+      const T* opac = a.opacities + a.opacity_row(image) * a.N;
+      const T* dep = a.has_depth() ? a.depths + image * a.N : nullptr;
+      for (int64_t k = 0; k < size; ++k) {
+        const int64_t n = ids[k];
+        const int64_t in = image * a.N + n;
+        id[k] = int32_t(n);
+        mx[k] = a.means2d[in * 2 + 0];
+        my[k] = a.means2d[in * 2 + 1];
+        qa[k] = a.conics[in * 3 + 0];
+        qb[k] = a.conics[in * 3 + 1];
+        qc[k] = a.conics[in * 3 + 2];
+        op[k] = opac[n];
+        z[k] = dep ? dep[n] : T(0);
+        col[k] = colors ? colors + n * a.D : nullptr;
       }
+      return;
+    }
+    const GaussianRecord<T>* rec = ext->rec.get() + image * a.N;
+    const int32_t x_lo = int32_t(tx0), x_hi = int32_t(tx0 + tw - 1), y_lo = int32_t(ty0), y_hi = int32_t(ty0 + th - 1);
+    constexpr int64_t kAhead = 8;  // records requested this many entries ahead: each is a likely cache miss
+    for (int64_t k = 0; k < size; ++k) {
+      if (k + kAhead < size) __builtin_prefetch(rec + ids[k + kAhead]);
+      const int64_t n = ids[k];
+      const GaussianRecord<T>& r = rec[n];
+      id[k] = int32_t(n);
+      mx[k] = r.mx;
+      my[k] = r.my;
+      qa[k] = r.qa;
+      qb[k] = r.qb;
+      qc[k] = r.qc;
+      op[k] = r.op;
+      z[k] = r.z;
+      thr[k] = r.thr;
+      col[k] = colors ? colors + n * a.D : nullptr;
+      // pixel_range's clip of the extent to the tile, in integers.
+      const int32_t x0 = std::max(r.px0, x_lo), x1 = std::min(r.px1, x_hi);
+      const int32_t y0 = std::max(r.py0, y_lo), y1 = std::min(r.py1, y_hi);
+      const bool hit = x0 <= x1 && y0 <= y1;
+      bx0[k] = hit ? x0 - x_lo : 1;
+      bx1[k] = hit ? x1 - x_lo : 0;
+      by0[k] = hit ? y0 - y_lo : 1;
+      by1[k] = hit ? y1 - y_lo : 0;
     }
   }
 };
 
+}  // namespace GEAL_SPLAT_ISA_NS
 }  // namespace cpu
 }  // namespace geal_splat

@@ -68,7 +68,7 @@ constexpr int kBlendLanes = TS < int(kSimdBytes / sizeof(T)) ? TS : int(kSimdByt
 // Rows of the blend per loop step: two with AVX-512, whose 32 registers hold both rows' exps
 // side by side; one with the 16 registers of AVX2 and SSE2, where two rows spilled the loop's
 // invariants to the stack (tools/check_stack_traffic.py).
-constexpr int kBlendRowsPerStep = GEAL_SPLAT_ISA_LEVEL == 3 ? 2 : 1;
+constexpr int kBlendRowsPerStep = GEAL_SPLAT_ISA_LEVEL >= 2 ? 2 : 1;
 
 // Room a hit buffer needs for one blend_gaussian call: TS * TS hits plus the compaction's slack.
 template <int TS>
@@ -87,8 +87,8 @@ struct NoRowSink {
 // Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS; the
 // buffer needs kHitCapacity<TS>) to `hits` unless rows.compact is false, and returns their number.
 // (px0, py0) is the centre of the tile's first pixel. A row of the Gaussian's box is evaluated in
-// W-lane vectors covering the box's columns; lanes outside the box are masked. Hits come grouped by
-// lane vector, then by row (each pixel at most once). Kept out of line, one body for every row sink,
+// W-lane vectors covering the box's columns (aligned ones, or one at the box's left edge when it fits);
+// lanes outside the box are masked. Hits come grouped by lane vector, then by row (each pixel at most once). Kept out of line, one body for every row sink,
 // so that forward and backward run the same transmittance arithmetic (ctest checks the bits).
 template <typename T, int TS, typename RowSink = NoRowSink>
 GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
@@ -117,8 +117,14 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
   const V alpha_max = L::broadcast(T(kAlphaMax));
   const M all_lanes = L::int_iota() >= 0, no_lanes = L::int_iota() < 0;
   int64_t nh = 0, stopped = 0;
-  // Only the lane vectors that overlap the box's columns.
-  for (int64_t x = c0 / W * W; x <= c1; x += W) {
+  // Only the lane vectors that overlap the box's columns. A box no wider than one vector gets one,
+  // starting at its first column (moved left where it would run past the tile row), instead of the
+  // one or two aligned vectors it overlaps: small footprints straddle a vector boundary about half
+  // the time, and the row work is per vector. The lanes compute the same values wherever they sit.
+  const bool narrow = c1 - c0 < W;
+  const int64_t x_first = narrow ? std::min<int64_t>(c0, TS - W) : c0 / W * W;
+  const int64_t x_step = narrow ? TS : W;  // narrow: x_first + TS > c1, one step
+  for (int64_t x = x_first; x <= c1; x += x_step) {
     const V lane = L::iota() + T(x);
     const M lane_index = L::int_iota() + typename L::I(x);
     const V dx = mx - (px0 + lane);
