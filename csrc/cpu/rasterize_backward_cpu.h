@@ -67,6 +67,10 @@ struct DirectSink {
     if (a.D > 0) {
       T* __restrict dst = out.v_colors + (a.color_row(image) * a.N + n) * a.D;
       const T* __restrict src = v.vcol;
+      if (a.D <= 4) {  // RGB: the vector loop's set-up and tail cost more than the three adds
+        for (int64_t d = 0; d < a.D; ++d) dst[d] += src[d];
+        return;
+      }
 #pragma omp simd
       for (int64_t d = 0; d < a.D; ++d) dst[d] += src[d];
     }
@@ -355,6 +359,48 @@ inline void wide_channel_terms(const Index* hp, const T* gauss, const T* trans, 
     }
 }
 
+// The vector part of reading one Gaussian's hits [h0, h0 + nh) from the forward's log into the
+// tile scratch (float: int16 pixels widened to the scratch's int32, 8 hits at a time): the hits,
+// and each pixel's transmittance behind the hit, of which the last one written is the pixel's final
+// T (one pixel per hit of a Gaussian, so the lanes' stores never collide). The same operations as
+// the scalar loop after it, which takes the tail and everything from the first group holding a
+// pixel outside the tile (a log that is not this forward's). Returns the hits done. Per hit, the
+// scalar loop cost a third of the RGB backward's tile time outside the geometry loop.
+template <typename T, int TS>
+inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh, T opk, int64_t tw, int64_t th,
+                                const HitArrays<T>& hits, T* ftrans) {
+  if constexpr (sizeof(T) != 4) {
+    return 0;
+  } else {
+    constexpr int W = 8;
+    typedef int16_t P16 __attribute__((vector_size(2 * W)));
+    typedef int32_t P32 __attribute__((vector_size(4 * W)));
+    typedef T F __attribute__((vector_size(4 * W)));
+    const int32_t tw32 = int32_t(tw), th32 = int32_t(th);
+    int64_t h = 0;
+    for (; h + W <= nh; h += W) {
+      P16 p16;
+      std::memcpy(&p16, log.pixel + h0 + h, sizeof(p16));
+      const P32 p = __builtin_convertvector(p16, P32);
+      const P32 ok = (p >= 0) & ((p & (TS - 1)) < tw32) & ((p >> kTileShift<TS>) < th32);
+      int32_t all = -1;
+      for (int i = 0; i < W; ++i) all &= ok[i];
+      if (!all) break;
+      F gauss, trans;
+      std::memcpy(&gauss, log.gauss + h0 + h, sizeof(gauss));
+      std::memcpy(&trans, log.trans + h0 + h, sizeof(trans));
+      std::memcpy(hits.p + h, &p, sizeof(p));
+      std::memcpy(hits.gauss + h, &gauss, sizeof(gauss));
+      std::memcpy(hits.trans + h, &trans, sizeof(trans));
+      const F raw = opk * gauss;
+      const F alpha = raw < T(kAlphaMax) ? raw : F{} + T(kAlphaMax);  // hit_alpha, lane-wise
+      const F behind = trans * (T(1) - alpha);
+      for (int i = 0; i < W; ++i) ftrans[p[i]] = behind[i];
+    }
+    return h;
+  }
+}
+
 // The backward of one (image, tile) item; hands every Gaussian's gradient to the sink (with the
 // absolute means2d sums when `absgrad`).
 template <typename T, int TS, int kD, typename Sink>
@@ -424,7 +470,8 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       s.log.ensure(used + kHitCapacity<TS>, used);
       const HitArrays<T> hits = s.log.arrays().offset(used);
       const T opk = g.op[k];
-      for (int64_t h = 0; h < nh; ++h) {
+      int64_t h = copy_logged_hits<T, TS>(*log, h0, nh, opk, tw, th, hits, s.ftrans.data());
+      for (; h < nh; ++h) {  // the tail, and every hit from the first one that does not fit the tile
         const int32_t p = log->pixel[h0 + h];
         T gauss = log->gauss[h0 + h], trans = log->trans[h0 + h];
         if (p >= 0 && (p & (TS - 1)) < tw && (p >> kTileShift<TS>) < th) {
