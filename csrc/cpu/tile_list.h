@@ -6,10 +6,12 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <vector>
 
 #include "cpu/intersect_cpu.h"
+#include "cpu/intersect_kernels_cpu.h"
 #include "cpu/raster_args.h"
 #include "cpu/simd_target.h"
 
@@ -46,31 +48,78 @@ struct GaussianExtents {
     const int64_t grain =
         total < kIntersectSerialPairs ? std::max<int64_t>(a.I, 1) : std::max<int64_t>(1, 8192 / std::max<int64_t>(a.N, 1));
     pf(a.I, grain, [&](int64_t begin, int64_t end) {
-      for (int64_t i = begin; i < end; ++i) {
-        const T* op = a.opacities + a.opacity_row(i) * a.N;
-        const T* dep = a.has_depth() ? a.depths + i * a.N : nullptr;
-        for (int64_t n = 0; n < a.N; ++n) {
-          const int64_t in = i * a.N + n;
-          GaussianRecord<T>& r = rec[in];
-          r.mx = a.means2d[in * 2 + 0];
-          r.my = a.means2d[in * 2 + 1];
-          r.qa = a.conics[in * 3 + 0];
-          r.qb = a.conics[in * 3 + 1];
-          r.qc = a.conics[in * 3 + 2];
-          r.op = op[n];
-          r.z = dep ? dep[n] : T(0);
-          const double L = sigma_threshold(op[n]);
-          r.thr = T(L);
-          r.px0 = r.py0 = 1;
-          r.px1 = r.py1 = 0;
-          double rx, ry;
-          if (conic_extent(r.qa, r.qb, r.qc, L, rx, ry)) {
-            pixel_span(r.mx, rx, a.width, r.px0, r.px1);
-            pixel_span(r.my, ry, a.height, r.py0, r.py1);
-          }
-        }
-      }
+      for (int64_t i = begin; i < end; ++i) image_records(a, i);
     });
+  }
+
+ private:
+  // The records of image i. The copies and the sigma threshold go one Gaussian at a time; with AVX
+  // the extents (two divisions, two square roots and four roundings in double each, serial in the
+  // scalar loop) run on kRectLanes lanes of the binning's rect_lanes. Their rounding may differ from
+  // conic_extent's in the last bit (which product FMA fuses): the extents only decide which pixels
+  // the blend evaluates, and their 1e-6 relative and 1e-3 pixel margins keep them conservative.
+  void image_records(const RasterArgs<T>& a, int64_t i) {
+    const T* op = a.opacities + a.opacity_row(i) * a.N;
+    const T* dep = a.has_depth() ? a.depths + i * a.N : nullptr;
+    GaussianRecord<T>* out = rec.get() + i * a.N;
+    const T* m2 = a.means2d + i * a.N * 2;
+    const T* q = a.conics + i * a.N * 3;
+#if GEAL_SPLAT_ISA_LEVEL >= 2
+    // Each record is written once, whole (the records are fresh memory: a second pass over them
+    // cost as much as the extents).
+    using namespace rect_lanes;
+    constexpr int W = kRectLanes;
+    alignas(64) double mx[W], my[W], qa[W], qb[W], qc[W], L[W];
+    for (int64_t n0 = 0; n0 < a.N; n0 += W) {
+      const int w = int(std::min<int64_t>(W, a.N - n0));
+      for (int j = 0; j < W; ++j) {
+        const int64_t n = n0 + std::min(j, w - 1);  // the tail repeats the last Gaussian
+        mx[j] = m2[n * 2 + 0]; my[j] = m2[n * 2 + 1];
+        qa[j] = q[n * 3 + 0]; qb[j] = q[n * 3 + 1]; qc[j] = q[n * 3 + 2];
+        L[j] = sigma_threshold(op[n]);
+      }
+      const V l = load(L), qav = load(qa), qcv = load(qc), qbv = load(qb);
+      const V det = qav * qcv - qbv * qbv;
+      const V rx = rect_lanes::sqrt(2.0 * l * (qcv / det)) * (1.0 + 1e-6) + 1e-3;
+      const V ry = rect_lanes::sqrt(2.0 * l * (qav / det)) * (1.0 + 1e-6) + 1e-3;
+      constexpr double kMax = std::numeric_limits<double>::max();
+      const M ok = (l >= 0.0) & (det > 0.0) & (qav > 0.0) & (rx <= kMax) & (ry <= kMax);
+      const V mxv = load(mx), myv = load(my);
+      const V jx0 = rect_lanes::ceil(mxv - rx - 0.5), jx1 = rect_lanes::floor(mxv + rx - 0.5);
+      const V jy0 = rect_lanes::ceil(myv - ry - 0.5), jy1 = rect_lanes::floor(myv + ry - 0.5);
+      const M live = ok & (jx0 <= jx1) & (jy0 <= jy1);  // NaN compares false: empty
+      const V zero = {}, lo = zero - 1.0, wx = zero + double(a.width), hy = zero + double(a.height);
+      auto clamp = [&](V v, V hi) { return v >= lo ? (v <= hi ? v : hi) : lo; };  // NaN -> lo
+      const I px0 = __builtin_convertvector(clamp(jx0, wx), I), px1 = __builtin_convertvector(clamp(jx1, wx), I);
+      const I py0 = __builtin_convertvector(clamp(jy0, hy), I), py1 = __builtin_convertvector(clamp(jy1, hy), I);
+      for (int j = 0; j < w; ++j) {
+        const int64_t n = n0 + j;
+        const bool hit = live[j] != 0;
+        out[n] = GaussianRecord<T>{T(mx[j]), T(my[j]), T(qa[j]), T(qb[j]), T(qc[j]), op[n], dep ? dep[n] : T(0), T(L[j]),
+                                   hit ? px0[j] : 1, hit ? px1[j] : 0, hit ? py0[j] : 1, hit ? py1[j] : 0};
+      }
+    }
+#else
+    for (int64_t n = 0; n < a.N; ++n) {
+      GaussianRecord<T>& r = out[n];
+      r.mx = m2[n * 2 + 0];
+      r.my = m2[n * 2 + 1];
+      r.qa = q[n * 3 + 0];
+      r.qb = q[n * 3 + 1];
+      r.qc = q[n * 3 + 2];
+      r.op = op[n];
+      r.z = dep ? dep[n] : T(0);
+      const double L = sigma_threshold(r.op);
+      r.thr = T(L);
+      r.px0 = r.py0 = 1;
+      r.px1 = r.py1 = 0;
+      double rx, ry;
+      if (conic_extent(r.qa, r.qb, r.qc, L, rx, ry)) {
+        pixel_span(r.mx, rx, a.width, r.px0, r.px1);
+        pixel_span(r.my, ry, a.height, r.py0, r.py1);
+      }
+    }
+#endif
   }
 };
 
