@@ -72,6 +72,17 @@ inline V floor(V x) { return lanes(floor_(native(x))); }
 // expressions there too).
 inline V fmadd(V a, V b, V c) { return lanes(fmadd_(native(a), native(b), native(c))); }
 inline V fmsub(V a, V b, V c) { return lanes(fmsub_(native(a), native(b), native(c))); }
+// conic_extent's determinant and half extents on lanes, in the form the binning's bits follow
+// (tile_rects): det = fma(qa, qc, -qb qb), r = fma(sqrt(2 L (q / det)), 1 + 1e-6, 1e-3). Also the
+// rasterizer's per-Gaussian records (tile_list.h), so both take the same extents.
+struct ConicExtents {
+  V det, rx, ry;
+};
+inline ConicExtents conic_extents(V l, V a, V b, V c) {
+  const V det = fmsub(a, c, b * b);
+  return {det, fmadd(sqrt(2.0 * l * (c / det)), V{} + (1.0 + 1e-6), V{} + 1e-3),
+          fmadd(sqrt(2.0 * l * (a / det)), V{} + (1.0 + 1e-6), V{} + 1e-3)};
+}
 inline V load(const double* p) {
   V v;
   std::memcpy(&v, p, sizeof(V));
@@ -218,9 +229,7 @@ void tile_rects(const T* means2d, const T* conics, const T* opacities, const dou
   // by eta (0: exactly tile_rect); false where the bracket leaves a listed lane's range undecided.
   const auto lanes_rect = [&](int64_t k, V l, V eta, I& tx0, I& tx1, I& ty0, I& ty1) {
     const V a = load(qa + k), b = load(qb + k), c = load(qc + k);
-    const V det = fmsub(a, c, b * b);
-    const V rx = fmadd(rect_lanes::sqrt(2.0 * l * (c / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
-    const V ry = fmadd(rect_lanes::sqrt(2.0 * l * (a / det)), V{} + (1.0 + 1e-6), V{} + 1e-3);
+    const auto [det, rx, ry] = conic_extents(l, a, b, c);
     const V rxl = rx * (1.0 - eta), rxh = rx * (1.0 + eta), ryl = ry * (1.0 - eta), ryh = ry * (1.0 + eta);
     constexpr double kMax = std::numeric_limits<double>::max();  // |r| <= max: std::isfinite
     const M base = load(vis + k) & (l >= 0.0) & (det > 0.0) & (a > 0.0);

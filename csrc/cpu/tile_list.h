@@ -55,9 +55,8 @@ struct GaussianExtents {
  private:
   // The records of image i. The copies and the sigma threshold go one Gaussian at a time; with AVX
   // the extents (two divisions, two square roots and four roundings in double each, serial in the
-  // scalar loop) run on kRectLanes lanes of the binning's rect_lanes. Their rounding may differ from
-  // conic_extent's in the last bit (which product FMA fuses): the extents only decide which pixels
-  // the blend evaluates, and their 1e-6 relative and 1e-3 pixel margins keep them conservative.
+  // scalar loop) run on kRectLanes lanes of the binning's rect_lanes, with the binning's own
+  // conic_extents (so the same extents as the tile rectangles).
   void image_records(const RasterArgs<T>& a, int64_t i) {
     const T* op = a.opacities + a.opacity_row(i) * a.N;
     const T* dep = a.has_depth() ? a.depths + i * a.N : nullptr;
@@ -79,9 +78,7 @@ struct GaussianExtents {
         L[j] = sigma_threshold(op[n]);
       }
       const V l = load(L), qav = load(qa), qcv = load(qc), qbv = load(qb);
-      const V det = qav * qcv - qbv * qbv;
-      const V rx = rect_lanes::sqrt(2.0 * l * (qcv / det)) * (1.0 + 1e-6) + 1e-3;
-      const V ry = rect_lanes::sqrt(2.0 * l * (qav / det)) * (1.0 + 1e-6) + 1e-3;
+      const auto [det, rx, ry] = conic_extents(l, qav, qbv, qcv);
       constexpr double kMax = std::numeric_limits<double>::max();
       const M ok = (l >= 0.0) & (det > 0.0) & (qav > 0.0) & (rx <= kMax) & (ry <= kMax);
       const V mxv = load(mx), myv = load(my);

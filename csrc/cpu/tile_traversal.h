@@ -65,9 +65,11 @@ static_assert((1 << kTileShift<8>) == 8 && (1 << kTileShift<16>) == 16 && (1 << 
 template <typename T, int TS>
 constexpr int kBlendLanes = TS < int(kSimdBytes / sizeof(T)) ? TS : int(kSimdBytes / sizeof(T));
 
-// Rows of the blend per loop step: two with AVX-512, whose 32 registers hold both rows' exps
-// side by side; one with the 16 registers of AVX2 and SSE2, where two rows spilled the loop's
-// invariants to the stack (tools/check_stack_traffic.py).
+// Rows of the blend per loop step: two with AVX-512 and AVX2, one with SSE2. With AVX-512's 32
+// registers both rows' exps sit side by side; with AVX2's 16 the two-row loop spills 17 loop
+// invariants to the stack against 7 for one row (benchmarks/check_stack_traffic.py), and is still
+// 4% faster on a small render (benchmarks/compare_builds.py): one row's sigma -> exp -> alpha -> T
+// chain is far longer than its instruction count, and two independent rows overlap.
 constexpr int kBlendRowsPerStep = GEAL_SPLAT_ISA_LEVEL >= 2 ? 2 : 1;
 
 // Room a hit buffer needs for one blend_gaussian call: TS * TS hits plus the compaction's slack.
@@ -87,9 +89,10 @@ struct NoRowSink {
 // Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS; the
 // buffer needs kHitCapacity<TS>) to `hits` unless rows.compact is false, and returns their number.
 // (px0, py0) is the centre of the tile's first pixel. A row of the Gaussian's box is evaluated in
-// W-lane vectors covering the box's columns (aligned ones, or one at the box's left edge when it fits);
-// lanes outside the box are masked. Hits come grouped by lane vector, then by row (each pixel at most once). Kept out of line, one body for every row sink,
-// so that forward and backward run the same transmittance arithmetic (ctest checks the bits).
+// W-lane vectors covering the box's columns (aligned ones, or one at the box's left edge when it
+// fits); lanes outside the box are masked. Hits come grouped by lane vector, then by row (each pixel
+// at most once). Kept out of line, one body for every row sink, so that forward and backward run
+// the same transmittance arithmetic (ctest checks the bits).
 template <typename T, int TS, typename RowSink = NoRowSink>
 GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
                                            const HitArrays<T>& hits, const RowSink& row_sink = RowSink{}) {
