@@ -376,7 +376,15 @@ def rasterization(
         return pair_cell[0]
 
     if packed:
-        if (torch.is_grad_enabled() and means2d.requires_grad) or absgrad:
+        needs_rows = (torch.is_grad_enabled() and means2d.requires_grad) or absgrad
+        if needs_rows and not torch.compiler.is_compiling() and bool(vis_flat.all()):
+            # Every pair visible: the packed rows are the [I·N] rows in order, so meta["means2d"] is a
+            # view of the projection's output and the compositing reads it directly. The gather and the
+            # scatter back (and their two backward nodes) were ~5% of scene (b)'s fwd+bwd (issue 9).
+            # Not under torch.compile: a branch on the data would break its graph.
+            meta_means2d = means2d.reshape(I * N, 2)
+            m2d_i = meta_means2d.view(I, N, 2)
+        elif needs_rows:
             pair = visible_pairs()
             meta_means2d = means2d.reshape(I * N, 2).index_select(0, pair)
             m2d_i = torch.zeros((I * N, 2), dtype=means2d.dtype).index_copy(0, pair, meta_means2d).reshape(I, N, 2)

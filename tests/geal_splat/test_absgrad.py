@@ -78,10 +78,14 @@ def test_absgrad_matches_oracle_float32(d, render_mode, isa_path):
     torch.testing.assert_close(got.double(), want, rtol=2e-4, atol=2e-5 * want.abs().max().item())
 
 
+@pytest.mark.parametrize("all_visible", [False, True])
 @pytest.mark.parametrize("packed", [False, True])
-def test_absgrad_bounds_the_gradient_and_follows_meta_layout(packed):
-    scene = make_scene(batch=(2,), n=40, n_cams=3, d=3, width=32, height=24, seed=8)
+def test_absgrad_bounds_the_gradient_and_follows_meta_layout(packed, all_visible):
+    # all_visible: packed meta["means2d"] is then a view of the projection's output (no gather).
+    scene = make_scene(batch=(2,), n=40, n_cams=3, d=3, width=32, height=24, seed=8,
+                       spread=0.5 if all_visible else 2.0)
     meta = _render(geal_splat.rasterization, scene, packed=packed, absgrad=True)
+    assert bool(meta["valid"].all()) == all_visible
     ab, grad = meta["means2d"].absgrad, meta["means2d"].grad
     assert ab.shape == meta["means2d"].shape == grad.shape
     if packed:

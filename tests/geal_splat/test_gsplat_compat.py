@@ -151,10 +151,14 @@ def test_no_viewmats_gradient_path_without_requires_grad_is_identical():
 # ------------------------------------------------------------------------------- means2d
 
 
+@pytest.mark.parametrize("all_visible", [False, True])
 @pytest.mark.parametrize("packed", [False, True])
-def test_meta_means2d_receives_the_gradient(packed):
-    scene = make_scene(batch=(2,), n=20, n_cams=2, seed=21)
+def test_meta_means2d_receives_the_gradient(packed, all_visible):
+    # all_visible: every (camera, Gaussian) pair on screen, where packed meta["means2d"] is a view of
+    # the projection's output instead of a gather (the fast path), so its layout and .grad must not change.
+    scene = make_scene(batch=(2,), n=20, n_cams=2, seed=21, spread=0.5 if all_visible else 2.0)
     pos, kw = _args(scene)
+    assert bool((oracle.rasterization(*pos)[2]["valid"]).all()) == all_visible
     g = torch.Generator().manual_seed(5)
     means = pos[0]
     pos[0] = means.clone().requires_grad_()
