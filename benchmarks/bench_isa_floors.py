@@ -18,6 +18,11 @@ last core keeps it busy, against 1 thread without it (wall time, every path, med
 --contention-repeats interleaved rounds): the whole call, the ops after projection (binning,
 compositing forward and backward) and the projection forward alone. The floor: at most 1.5x.
 
+``--allocator kept`` runs the whole measurement under geal.allocator.keep_freed_memory(), the glibc
+settings GEAL's trainer applies: freed memory stays in the process, so the GEAL batch's 313 MB render
+(and the baseline's) reuse their pages instead of faulting in and zeroing fresh ones on every call.
+The default leaves glibc as it is. Both sides run in the same process, under the same setting.
+
 Writes <--name>.json and <--name>.md (default isa_floors) into --out; prints the table. With --contention-only, only
 the contention measurement (isa_contention.json and .md).
 """
@@ -46,6 +51,10 @@ SCENES = [
 ]
 # The D <= 4 path against the general one: the same 2048 Gaussians of (b), only the channels differ.
 CHANNEL_SCENES = [(d, dict(objects=1, object=6, gaussians=2048, channels=d, views=[4])) for d in (3, 4, 5, 64)]
+
+
+ALLOCATORS = {"default": "glibc's defaults",
+              "kept": "geal.allocator.keep_freed_memory() (the GEAL trainer's glibc settings: freed memory kept)"}
 
 
 def cpu_model() -> str:
@@ -253,6 +262,11 @@ def run(args) -> dict:
 
     import geal_splat
 
+    if args.allocator == "kept":
+        from geal.allocator import keep_freed_memory
+
+        if not keep_freed_memory():
+            raise SystemExit("--allocator kept needs glibc on Linux (geal.allocator.keep_freed_memory)")
     torch.set_num_threads(1)
     paths = geal_splat.build_info()["isa_available"]
     doc = {"cpu": cpu_model(), "paths": paths, "compiled": geal_splat.build_info()["isa_compiled"],
@@ -260,7 +274,7 @@ def run(args) -> dict:
            "loadavg_start": os.getloadavg(), "repeats": args.repeats, "timing": "median thread CPU time, 1 thread",
            "baseline": "benchmarks/scalar_baseline (g++ -O3 -march=native, one thread, per-pixel depth-sorted "
                        "lists, no tiles, no explicit SIMD; handed the projected 2D Gaussians)",
-           "scenes": [], "channels": [], "contention": None}
+           "allocator": ALLOCATORS[args.allocator], "scenes": [], "channels": [], "contention": None}
     if args.contention_only:
         case = Case(build_scene(SCENES[0][2]), "RGB")
         doc["contention"] = contention(case, paths, args.contention_repeats)
@@ -303,6 +317,7 @@ def markdown(doc: dict) -> str:
            f"torch {doc['torch']}; {doc['timing']}, {doc['repeats']} interleaved rounds; 1-minute load average "
            f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end.", "",
            f"Baseline: {doc['baseline']}.", "",
+           f"Allocator (both sides, one process): {doc.get('allocator', ALLOCATORS['default'])}.", "",
            "| scene | pass | path | geal_splat | scalar baseline | speed-up | floor | holds |",
            "|---|---|---|---|---|---|---|---|"]
     for s in doc["scenes"]:
@@ -352,6 +367,8 @@ def main(argv=None) -> int:
     ap.add_argument("--contention-only", action="store_true",
                     help="only (b) on 2 threads with one core kept busy, per path (writes isa_contention.{json,md})")
     ap.add_argument("--contention-repeats", type=int, default=21, help="rounds of the contention measurement")
+    ap.add_argument("--allocator", choices=sorted(ALLOCATORS), default="default",
+                    help="glibc as it is, or kept: geal.allocator.keep_freed_memory() as GEAL's trainer runs")
     ap.add_argument("--name", default="isa_floors",
                     help="stem of the files written (e.g. isa_floors_epyc_zen3 to keep one CPU's run beside another's)")
     args = ap.parse_args(argv)

@@ -226,7 +226,8 @@ def validate_rasterization_inputs(means, quats, scales, opacities, colors, viewm
         for name, x in (("means", means), ("quats", quats), ("scales", scales), ("covars", covars),
                         ("opacities", opacities), ("colors", colors), ("viewmats", viewmats), ("Ks", Ks),
                         ("backgrounds", backgrounds)):
-            if x is not None and x.numel() > 0 and not _C.all_finite(x.detach()):
+            # No .detach(): all_finite only reads the data, and a detach per input is a microsecond each.
+            if x is not None and x.numel() > 0 and not _C.all_finite(x):
                 raise ValueError(f"{name} contains NaN or Inf")
     if covars is not None:
         check_covariances(covars, "covars")

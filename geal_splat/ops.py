@@ -193,8 +193,9 @@ def intersect_tiles(
         tile_offsets int64 [I, tiles_y, tiles_x] (start of each tile's range in flat_ids) and
         flat_ids int32 [M] (Gaussian index within its image).
     """
-    return _ops.intersect_tiles(means2d.detach(), conics.detach(), opacities.detach(), depths.detach(), radii,
-                                int(width), int(height), int(tile_size))
+    # Inputs that require grad go in as they are: the op has no autograd kernel and returns integer
+    # tensors only, so no graph is built (four detaches were ~5% of a small render's Python time).
+    return _ops.intersect_tiles(means2d, conics, opacities, depths, radii, int(width), int(height), int(tile_size))
 
 
 def rasterize_to_pixels(

@@ -2,9 +2,12 @@
 writes its tables under the chosen name for every ISA path this CPU runs."""
 import json
 import os
+import platform
+import subprocess
 import sys
 
 import numpy as np
+import pytest
 import torch
 
 from script_loader import REPO, load_script
@@ -64,6 +67,20 @@ def test_short_run_writes_named_tables_for_every_path(tmp_path):
     assert set(doc["contention"]["paths"]) == set(paths)
     md = (tmp_path / "floors_test.md").read_text()
     assert "ratio to control" in md and doc["cpu"] in md
+    assert doc["allocator"] == "glibc's defaults" and "Allocator (both sides, one process): glibc's defaults" in md
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
+def test_kept_allocator_run_says_so(tmp_path):
+    """--allocator kept applies the trainer's glibc settings in its own process and records them (in a
+    subprocess: mallopt would stay in force for the rest of this test session)."""
+    script = os.path.join(REPO, "benchmarks", "bench_isa_floors.py")
+    subprocess.run([sys.executable, script, "--quick", "--repeats", "1", "--contention-repeats", "1", "--out",
+                    str(tmp_path), "--name", "kept_test", "--allocator", "kept"], check=True, capture_output=True,
+                   env=dict(os.environ, PYTHONPATH=REPO), timeout=600)
+    doc = json.loads((tmp_path / "kept_test.json").read_text())
+    assert doc["allocator"].startswith("geal.allocator.keep_freed_memory()")
+    assert all(r["speedup"] > 0 for s in doc["scenes"] for r in s["rows"])
     assert not any(".tmp" in name for name in os.listdir(tmp_path))
 
 
