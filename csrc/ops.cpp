@@ -8,6 +8,7 @@
 
 #include "checks.h"
 #include "isa_dispatch.h"
+#include "visibility.h"
 
 TORCH_LIBRARY(geal_splat, m) {
   // EWA projection (SPEC §2). Shapes: see csrc/projection.h.
@@ -106,6 +107,8 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("first_bad_covariance", static_cast<int64_t (*)(const at::Tensor&)>(&geal_splat::first_bad_covariance),
         "Flat index of the first [..., 3, 3] matrix that is not symmetric positive semi-definite within the "
         "tolerance, or -1.");
+  m.def("visible_radii", &geal_splat::visible_radii,
+        "(visible, radii zeroed where not visible, their per-pair maximum, all visible) from int32 radii [..., 2].");
   m.attr("COVARIANCE_TOLERANCE") = geal_splat::kCovarianceTolerance;
   m.attr("MAX_OUTPUT_ELEMENTS") = geal_splat::kMaxOutputElements;
 }

@@ -23,7 +23,7 @@ from typing import Optional, Tuple
 import torch
 from torch import Tensor
 
-from . import _torch_impl, ops
+from . import _C, _torch_impl, ops
 from ._validation import check_bool, check_int, validate_rasterization_inputs
 
 # gsplat keywords this CPU rasterizer does not implement, with the one value it accepts (gsplat's default).
@@ -337,10 +337,16 @@ def rasterization(
     means2d, conics, depths, radii = project(
         flat(means, (N, 3)), flat(quats, (N, 4)), flat(scales, (N, 3)), flat(covars, (N, 3, 3)),
         flat(viewmats, (C, 4, 4)), flat(Ks, (C, 3, 3)), width, height, v["eps2d"], v["near_plane"], v["far_plane"])
-    visible = (radii > 0).all(-1)  # [S, C, N]
-    if v["radius_clip"] > 0:
-        visible &= (radii > v["radius_clip"]).any(-1)
-    radii = radii * visible[..., None]  # int32: both radii 0 where not visible
+    if torch.compiler.is_compiling():
+        visible = (radii > 0).all(-1)  # [S, C, N]
+        if v["radius_clip"] > 0:
+            visible &= (radii > v["radius_clip"]).any(-1)
+        radii = radii * visible[..., None]  # int32: both radii 0 where not visible
+        radii_max, all_visible = radii.amax(-1), None
+    else:
+        # The same rule in one pass (csrc/visibility.h), with the larger radius intersect_tiles takes
+        # and whether every pair is visible: eight small ops were a fifth of a render's fixed cost.
+        visible, radii, radii_max, all_visible = _C.visible_radii(radii, v["radius_clip"])
 
     # Opacities shared by the C cameras ([S, N]) unless antialiased (per camera, [I, N]).
     opa = _shaped(opacities, (S, N))
@@ -377,11 +383,11 @@ def rasterization(
 
     if packed:
         needs_rows = (torch.is_grad_enabled() and means2d.requires_grad) or absgrad
-        if needs_rows and not torch.compiler.is_compiling() and bool(vis_flat.all()):
+        if needs_rows and all_visible:
             # Every pair visible: the packed rows are the [I·N] rows in order, so meta["means2d"] is a
             # view of the projection's output and the compositing reads it directly. The gather and the
             # scatter back (and their two backward nodes) were ~5% of scene (b)'s fwd+bwd (issue 9).
-            # Not under torch.compile: a branch on the data would break its graph.
+            # Not under torch.compile (all_visible is None there): a branch on the data would break its graph.
             meta_means2d = means2d.reshape(I * N, 2)
             m2d_i = meta_means2d.view(I, N, 2)
         elif needs_rows:
@@ -397,7 +403,7 @@ def rasterization(
         m2d_i = meta_means2d.reshape(I, N, 2)
     con_i = conics.reshape(I, N, 3)
 
-    radii_i = radii.amax(-1).reshape(I, N)
+    radii_i = radii_max.reshape(I, N)
     tile_offsets, flat_ids = ops.intersect_tiles(m2d_i, con_i, opa, dep_i, radii_i, width, height, tile_size)
 
     def on_absgrad(v_abs):  # [I, N, 2] from the backward kernel -> meta["means2d"]'s layout, as gsplat

@@ -209,6 +209,25 @@ def test_radii_per_axis_zero_off_screen():
     assert torch.equal(radii[keep].double(), torch.ceil(3.33 * sd[keep]))
 
 
+@pytest.mark.parametrize("radius_clip", [0.0, 2.5])
+def test_visible_radii_follows_the_torch_rule(radius_clip):
+    # _C.visible_radii (eager rasterization()) against the torch ops torch.compile traces: radii with
+    # one axis 0 (a degenerate footprint), both 0 (culled) and around the clip.
+    g = torch.Generator().manual_seed(3)
+    radii = torch.randint(0, 5, (2, 3, 50, 2), generator=g, dtype=torch.int32)
+    visible, masked, largest, every = geal_splat._C.visible_radii(radii, radius_clip)
+    expected = (radii > 0).all(-1)
+    if radius_clip > 0:
+        expected &= (radii > radius_clip).any(-1)
+    assert expected.any() and not expected.all() and not every
+    assert torch.equal(visible, expected)
+    assert torch.equal(masked, radii * expected[..., None]) and masked.dtype == torch.int32
+    assert torch.equal(largest, (radii * expected[..., None]).amax(-1))
+    assert geal_splat._C.visible_radii(torch.ones(4, 2, dtype=torch.int32), radius_clip)[3] == (radius_clip < 1)
+    with pytest.raises(RuntimeError, match="int32"):
+        geal_splat._C.visible_radii(radii.float(), radius_clip)
+
+
 def test_packed_meta_computed_on_read_behaves_as_a_full_dict():
     # The packed per-pair rows and gsplat's intersection keys are computed on first read: every way
     # of reading the dict sees them, with the values an eager dict would hold, and rows that carry a
