@@ -48,7 +48,7 @@ def check_finite(x: Tensor, name: str) -> None:
         return
     # One raw pass in C++ (torch.isfinite(x).all() is three ops and a sync, most of a small render's
     # validation time).
-    if x.numel() > 0 and not _C.all_finite(x.detach()):
+    if x.numel() > 0 and not _C.all_finite(x):  # reads the data only: no detach needed
         raise ValueError(f"{name} contains NaN or Inf")
 
 

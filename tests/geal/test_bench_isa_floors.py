@@ -68,6 +68,7 @@ def test_short_run_writes_named_tables_for_every_path(tmp_path):
     md = (tmp_path / "floors_test.md").read_text()
     assert "ratio to control" in md and doc["cpu"] in md
     assert doc["allocator"] == "glibc's defaults" and "Allocator (both sides, one process): glibc's defaults" in md
+    assert not any(".tmp" in name for name in os.listdir(tmp_path))
 
 
 @pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
