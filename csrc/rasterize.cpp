@@ -233,7 +233,7 @@ RasterizeBackwardOutputs rasterize_to_pixels_backward(
     if (has_log) {
       const int64_t H = log_pixels.size(0);
       log = {log_starts.data_ptr<int64_t>(), log_pixels.data_ptr<int16_t>(), log_values.data_ptr<scalar_t>(),
-             log_values.data_ptr<scalar_t>() + H};
+             log_values.data_ptr<scalar_t>() + H, H};
       TORCH_CHECK(cpu::hit_log_starts_are_valid(a, log, log_starts.numel(), H), kForeignLog);
     }
     const bool log_fits = raster_kernels().of<scalar_t>().backward(a, v_out.data_ptr<scalar_t>(), v_alpha.data_ptr<scalar_t>(),

@@ -29,6 +29,9 @@ struct HitLogView {
   const int16_t* pixel = nullptr;        // [H]
   const T* gauss = nullptr;              // [H]
   const T* trans = nullptr;              // [H]
+  // H, when the caller gives it: a reader may then load whole vectors that run past a group's end
+  // (but not past the log's), masking the lanes it does not own. 0: it reads no further than it owns.
+  int64_t size = 0;
 };
 
 // Whether a log's entry starts fit the tile lists of `a` (a direct call of the backward op may pass

@@ -46,13 +46,25 @@ struct TileGaussianGrad {
   double vamx = 0, vamy = 0;  // sums of |per-pixel terms| of vmx, vmy (when absgrad is asked)
 };
 
+// The output rows one (image, tile) item adds into, found once per item: the colour and opacity
+// rows are integer divisions of the image index, four idivs per Gaussian when the sink found them
+// for every Gaussian of the tile.
+struct SinkRows {
+  int64_t image, color_row, opacity_row;
+};
+
 // Adds tile terms straight into the outputs (the caller runs each output row's tiles in order).
+// kD > 0: the compile-time channel count of the colour gradient, whose few adds then read v.vcol
+// element by element (the D <= 4 term's totals are scalars; a wider load of them failed
+// store-to-load forwarding on every Gaussian, perf: 6% of the RGB backward tile).
 template <typename T>
 struct DirectSink {
   const RasterArgs<T>& a;
   const RasterGrads<T>& out;
-  void gaussian(int64_t image, int64_t /*entry*/, int64_t n, const TileGaussianGrad<T>& v) const {
-    const int64_t in = image * a.N + n;
+  SinkRows rows(int64_t image) const { return {image, a.color_row(image), a.opacity_row(image)}; }
+  template <int kD>
+  void gaussian(const SinkRows& r, int64_t /*entry*/, int64_t n, const TileGaussianGrad<T>& v) const {
+    const int64_t in = r.image * a.N + n;
     out.v_means2d[in * 2 + 0] += T(v.vmx);
     out.v_means2d[in * 2 + 1] += T(v.vmy);
     if (out.v_means2d_abs) {
@@ -62,17 +74,17 @@ struct DirectSink {
     out.v_conics[in * 3 + 0] += T(v.vqa);
     out.v_conics[in * 3 + 1] += T(v.vqb);
     out.v_conics[in * 3 + 2] += T(v.vqc);
-    out.v_opacities[a.opacity_row(image) * a.N + n] += T(v.vo);
+    out.v_opacities[r.opacity_row * a.N + n] += T(v.vo);
     if (a.has_depth()) out.v_depths[in] += T(v.vz);
     if (a.D > 0) {
-      T* __restrict dst = out.v_colors + (a.color_row(image) * a.N + n) * a.D;
+      T* __restrict dst = out.v_colors + (r.color_row * a.N + n) * a.D;
       const T* __restrict src = v.vcol;
-      if (a.D <= 4) {  // RGB: the vector loop's set-up and tail cost more than the three adds
-        for (int64_t d = 0; d < a.D; ++d) dst[d] += src[d];
-        return;
-      }
+      if constexpr (kD > 0) {
+        for (int d = 0; d < kD; ++d) dst[d] += src[d];
+      } else {
 #pragma omp simd
-      for (int64_t d = 0; d < a.D; ++d) dst[d] += src[d];
+        for (int64_t d = 0; d < a.D; ++d) dst[d] += src[d];
+      }
     }
   }
   void background(int64_t image, int64_t /*item*/, const T* vbg) const {
@@ -97,7 +109,9 @@ template <typename T>
 struct BufferSink {
   const RasterArgs<T>& a;
   const EntryBuffers<T>& buf;
-  void gaussian(int64_t /*image*/, int64_t e, int64_t /*n*/, const TileGaussianGrad<T>& v) const {
+  SinkRows rows(int64_t image) const { return {image, 0, 0}; }  // rows are found in the reduction
+  template <int kD>
+  void gaussian(const SinkRows& /*rows*/, int64_t e, int64_t /*n*/, const TileGaussianGrad<T>& v) const {
     buf.means2d[e * 2 + 0] = T(v.vmx);
     buf.means2d[e * 2 + 1] = T(v.vmy);
     if (buf.means2d_abs) {
@@ -109,7 +123,11 @@ struct BufferSink {
     buf.conics[e * 3 + 2] = T(v.vqc);
     buf.opacities[e] = T(v.vo);
     if (a.has_depth()) buf.depths[e] = T(v.vz);
-    if (a.D > 0) std::copy(v.vcol, v.vcol + a.D, buf.colors.get() + e * a.D);
+    if constexpr (kD > 0) {
+      for (int d = 0; d < kD; ++d) buf.colors[e * kD + d] = v.vcol[d];
+    } else if (a.D > 0) {
+      std::copy(v.vcol, v.vcol + a.D, buf.colors.get() + e * a.D);
+    }
   }
   void background(int64_t /*image*/, int64_t item, const T* vbg) const {
     if (buf.bg_tiles) std::copy(vbg, vbg + a.D, buf.bg_tiles.get() + item * a.D);
@@ -136,6 +154,7 @@ struct BackwardScratch {
   // gdep and planar (small D: the tile's colour cotangents, [D, TS * TS + 1]) have the padding slot
   // too, 0; pix's padding slot is pixel 0 of the image (a valid row; a no-op hit has zero weight).
   // Out-of-image pixels are never read.
+  // ftrans has the padding slot too (the log copy's no-op lanes write there; it is never read).
   std::vector<T> gdep, va, vbg, ftrans, planar;
   // Wide channels over more than one register block: each hit's lane-wise partial dot product
   // ([hits, register lanes]) carried from one block of channels to the next.
@@ -143,7 +162,7 @@ struct BackwardScratch {
   bool bad_log = false;  // a hit log pixel did not fit its tile
   explicit BackwardScratch(int64_t D)
       : vcol(std::max<int64_t>(D, 1)), gc(TS * TS + kGeomLanes<T>), pix(TS * TS + 1, 0), suffix(TS * TS + 1), accd(TS * TS),
-        gdep(TS * TS + 1), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS),
+        gdep(TS * TS + 1), va(TS * TS), vbg(std::max<int64_t>(D, 1)), ftrans(TS * TS + 1),
         planar(D <= 4 ? D * (TS * TS + 1) : 0) {}
 };
 
@@ -363,9 +382,14 @@ inline void wide_channel_terms(const Index* hp, const T* gauss, const T* trans, 
 // tile scratch (float: int16 pixels widened to the scratch's int32, 8 hits at a time): the hits,
 // and each pixel's transmittance behind the hit, of which the last one written is the pixel's final
 // T (one pixel per hit of a Gaussian, so the lanes' stores never collide). The same operations as
-// the scalar loop after it, which takes the tail and everything from the first group holding a
-// pixel outside the tile (a log that is not this forward's). Returns the hits done. Per hit, the
-// scalar loop cost a third of the RGB backward's tile time outside the geometry loop.
+// the scalar loop after it, which takes what this leaves: everything from the first group holding a
+// pixel outside the tile (a log that is not this forward's), and the last partial group when the
+// log's size is not known or its vector would run past the log's end. A partial group is one
+// vector whose lanes past nh read the next group's entries and are replaced by no-op hits (pixel
+// kPadPixel, zero weight, as close_group pads; their transmittance goes to ftrans' padding slot).
+// Per hit, the scalar loop cost a third of the RGB backward's tile time outside the geometry loop;
+// with small footprints (about 5 hits per Gaussian and tile with 20,000 Gaussians at 112^2) most
+// groups were partial and took it.
 template <typename T, int TS>
 inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh, T opk, int64_t tw, int64_t th,
                                 const HitArrays<T>& hits, T* ftrans) {
@@ -377,18 +401,27 @@ inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh
     typedef int32_t P32 __attribute__((vector_size(4 * W)));
     typedef T F __attribute__((vector_size(4 * W)));
     const int32_t tw32 = int32_t(tw), th32 = int32_t(th);
+    const P32 lane = {0, 1, 2, 3, 4, 5, 6, 7};
     int64_t h = 0;
-    for (; h + W <= nh; h += W) {
+    for (; h < nh; h += W) {
+      const bool partial = h + W > nh;
+      if (partial && h0 + h + W > log.size) break;
+      // All lanes, or those of this Gaussian (lanes past nh belong to the next group or none).
+      const P32 own = partial ? lane < int32_t(nh - h) : lane >= 0;
       P16 p16;
       std::memcpy(&p16, log.pixel + h0 + h, sizeof(p16));
-      const P32 p = __builtin_convertvector(p16, P32);
-      const P32 ok = (p >= 0) & ((p & (TS - 1)) < tw32) & ((p >> kTileShift<TS>) < th32);
+      const P32 p = own ? __builtin_convertvector(p16, P32) : P32{} + kPadPixel<TS>;
+      const P32 ok = ~own | ((p >= 0) & ((p & (TS - 1)) < tw32) & ((p >> kTileShift<TS>) < th32));
       int32_t all = -1;
       for (int i = 0; i < W; ++i) all &= ok[i];
       if (!all) break;
       F gauss, trans;
       std::memcpy(&gauss, log.gauss + h0 + h, sizeof(gauss));
       std::memcpy(&trans, log.trans + h0 + h, sizeof(trans));
+      if (partial) {
+        gauss = own ? gauss : F{};
+        trans = own ? trans : F{};
+      }
       std::memcpy(hits.p + h, &p, sizeof(p));
       std::memcpy(hits.gauss + h, &gauss, sizeof(gauss));
       std::memcpy(hits.trans + h, &trans, sizeof(trans));
@@ -397,7 +430,7 @@ inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh
       const F behind = trans * (T(1) - alpha);
       for (int i = 0; i < W; ++i) ftrans[p[i]] = behind[i];
     }
-    return h;
+    return std::min(h, nh);
   }
 }
 
@@ -420,16 +453,29 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     __builtin_prefetch(first + tw * Dout - 1);
   }
   g.gather(a, ext, image, e0, a.range_end(item), x0, y0, tw, th);
-  for (int64_t ly = 0; ly < th; ++ly)
+  // The tile's pixels row by row (a row's pixels are consecutive in the image): their image index,
+  // depth and alpha cotangents, and with D <= 4 the colour cotangents in planar rows.
+  for (int64_t ly = 0; ly < th; ++ly) {
+    const int64_t row0 = image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS);
+    const T* __restrict g_row = v_out + row0 * Dout;
+    const T* __restrict va_row = v_alpha + row0;
+    const int64_t p0 = ly * TS;
     for (int64_t lx = 0; lx < tw; ++lx) {
-      const int64_t p = ly * TS + lx;
-      s.pix[p] = image_pixel<TS>(image, a.height, a.width, x0, y0, p);
-      s.gdep[p] = depth ? v_out[s.pix[p] * Dout + D] : T(0);
-      s.va[p] = v_alpha[s.pix[p]];
-      s.accd[p] = 0;
-      if constexpr (kD > 0)
-        for (int d = 0; d < kD; ++d) s.planar[d * (TS * TS + 1) + p] = v_out[s.pix[p] * Dout + d];
+      s.pix[p0 + lx] = row0 + lx;
+      s.va[p0 + lx] = va_row[lx];
+      s.accd[p0 + lx] = 0;
     }
+    if (depth) {
+      for (int64_t lx = 0; lx < tw; ++lx) s.gdep[p0 + lx] = g_row[lx * Dout + D];
+    } else {
+      for (int64_t lx = 0; lx < tw; ++lx) s.gdep[p0 + lx] = T(0);
+    }
+    if constexpr (kD > 0)
+      for (int d = 0; d < kD; ++d) {
+        T* __restrict dst = s.planar.data() + d * (TS * TS + 1) + p0;
+        for (int64_t lx = 0; lx < tw; ++lx) dst[lx] = g_row[lx * Dout + d];
+      }
+  }
 
   // The hits of each Gaussian, grouped by Gaussian in blend order, each group padded to whole
   // geometry vectors; with them the expected depth's sum and each pixel's final transmittance.
@@ -528,14 +574,17 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       s.suffix[p] = double(trans) * (g_bg - double(s.va[p]));
     }
   sink.background(image, item, s.vbg.data());
+  const SinkRows rows = sink.rows(image);
 
   // Back to front over the Gaussians.
   for (int64_t k = g.size - 1; k >= 0; --k) {
     const int64_t h0 = s.kstart[k], padded = s.kstart[k + 1] - h0, nh = s.knum[k];
-    TileGaussianGrad<T> v{0, 0, 0, 0, 0, 0, 0, s.vcol.data()};
-    std::fill(s.vcol.begin(), s.vcol.end(), T(0));
+    // D <= 4: the colour gradient's few totals in a local array the compiler keeps in registers.
+    T small_vcol[kD > 0 ? kD : 1] = {};
+    TileGaussianGrad<T> v{0, 0, 0, 0, 0, 0, 0, kD > 0 ? small_vcol : s.vcol.data()};
+    if constexpr (kD == 0) std::fill(s.vcol.begin(), s.vcol.end(), T(0));
     if (nh == 0) {
-      sink.gaussian(image, e0 + k, g.id[k], v);
+      sink.template gaussian<kD>(rows, e0 + k, g.id[k], v);
       continue;
     }
     const T opk = g.op[k], zk = g.z[k];
@@ -555,7 +604,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       // Channels and geometry in one pass of vectors over the hits.
       SmallChannelTerm<T, kD> term(hits.p, s.planar.data(), depth ? s.gdep.data() : nullptr, TS * TS + 1, ck, zk);
       geo = geometry(term);
-      term.total(s.vcol.data(), vz);
+      term.total(small_vcol, vz);
     } else {
       // Wide (run-time) channel counts: per hit, the channels in vectors (dL/dw_i = g . c_i and the
       // colour gradient sum_p w_i g_p), then the geometry.
@@ -575,7 +624,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     v.vmx = geo.vmx; v.vmy = geo.vmy; v.vqa = geo.vqa; v.vqb = geo.vqb; v.vqc = geo.vqc; v.vo = geo.vo;
     v.vamx = geo.vamx; v.vamy = geo.vamy;
     v.vz = double(vz);
-    sink.gaussian(image, e0 + k, g.id[k], v);
+    sink.template gaussian<kD>(rows, e0 + k, g.id[k], v);
   }
 }
 

@@ -106,6 +106,53 @@ def test_backward_from_hit_log_equals_replay(depth):
         _ops.rasterize_to_pixels_backward(*common, out[4][:-1], out[5], out[6])
 
 
+def _small_footprint_scene(n=300, width=40, height=24, d=3, seed=0):
+    """Float32 2D Gaussians of 0.4 to 3 px: most have fewer hits per tile than one vector of lanes,
+    some more (the log copy's whole and partial vectors, and the groups at the log's end)."""
+    gen = torch.Generator().manual_seed(seed)
+    means2d = torch.rand(1, n, 2, generator=gen) * torch.tensor([width, height])
+    sigma = 0.4 + 2.6 * torch.rand(1, n, 2, generator=gen)
+    rho = 0.6 * (torch.rand(1, n, generator=gen) - 0.5)
+    sx, sy = sigma[..., 0], sigma[..., 1]
+    det = (sx * sy) ** 2 * (1 - rho ** 2)
+    conics = torch.stack([sy ** 2 / det, -rho * sx * sy / det, sx ** 2 / det], -1)
+    radii = (3 * sigma.amax(-1)).ceil().to(torch.int32)
+    opac = 0.3 + 0.6 * torch.rand(1, n, generator=gen)
+    depths = 1 + torch.rand(1, n, generator=gen)
+    colors = torch.randn(1, n, d, generator=gen)
+    return means2d, conics, depths, radii, opac, colors, width, height
+
+
+@pytest.mark.parametrize("d,depth,tile", [(3, None, 16), (3, "ED", 8), (64, "ED", 16), (5, None, 16)])
+def test_backward_from_hit_log_equals_replay_small_footprints(d, depth, tile):
+    """Float32 with small footprints: the log copy's vectors (whole, and partial ones masked past the
+    Gaussian's hits) give the replay's gradients bit for bit, and a foreign pixel among a partial
+    vector's own lanes is refused."""
+    means2d, conics, depths, radii, opac, colors, W, H = _small_footprint_scene(d=d)
+    offsets, ids = _ops.intersect_tiles(means2d, conics, opac, depths, radii, W, H, tile)
+    dep = depths if depth else None
+    out = _ops.rasterize_to_pixels(means2d, conics, colors, opac, dep, None, offsets, ids, W, H, tile, 0,
+                                   depth == "ED", True)
+    starts = out[4]
+    per_entry = starts[1:] - starts[:-1]
+    assert bool((per_entry % 8 != 0).any()) and bool((per_entry > 8).any()) and bool((per_entry < 8).any())
+    gen = torch.Generator().manual_seed(1)
+    g = torch.randn(out[0].shape, generator=gen)
+    ga = torch.randn(out[1].shape, generator=gen)
+    common = (means2d, conics, colors, opac, dep, None, offsets, ids, W, H, tile, depth == "ED", g, ga)
+    from_log = _ops.rasterize_to_pixels_backward(*common, *out[4:])
+    replay = _ops.rasterize_to_pixels_backward(*common, None, None, None)
+    assert from_log[0].abs().sum() > 0
+    for a, b in zip(from_log, replay):
+        assert torch.equal(a, b)
+    # The first entry in the middle of the log with 1 to 7 hits: a pixel outside the tile in its own lanes.
+    e = int(((per_entry > 0) & (per_entry < 8) & (starts[:-1] > starts[-1] // 2)).nonzero()[0])
+    bad = out[5].clone()
+    bad[int(starts[e + 1]) - 1] = tile * tile + 3
+    with pytest.raises(RuntimeError, match="hit_starts / hit_pixels do not match"):
+        _ops.rasterize_to_pixels_backward(*common, starts, bad, out[6])
+
+
 def test_opcheck_backward_ops():
     s = _flat_scene()
     means2d, conics, depths, radii = _projected(s)
