@@ -180,9 +180,10 @@ struct GeometryGrad {
 // mean, conic and opacity. Every hit of one Gaussian is a different pixel, so a vector's gather and
 // scatter of suffix never collide (the padding lanes share one slot, but write back its 0).
 // kAbs also sums |each hit's term| of the mean's gradient (gsplat's absgrad; padding hits add 0).
+// nh: the real hits (the rest up to `padded` is padding).
 template <typename T, int TS, bool kAbs = false, typename ChannelTerm>
-inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, T opk, T mx, T my, T qa, T qb, T qc,
-                                      int64_t x0, int64_t y0, double* suffix, ChannelTerm&& channel_term) {
+inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t nh, int64_t padded, T opk, T mx, T my, T qa, T qb,
+                                      T qc, int64_t x0, int64_t y0, double* suffix, ChannelTerm&& channel_term) {
   constexpr int G = kGeomLanes<T>, GD = kGeomDoubleLanes<T>;
   using LT = Lanes<T, G>;
   using LD = Lanes<double, GD>;
@@ -233,7 +234,10 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
       vqc += v_sigma * dy * dy;  // times 0.5 below
     };
     chunk.template operator()<0>();
-    if constexpr (G / GD == 2) chunk.template operator()<1>();
+    // A second half of padding only (a small footprint's last vector: 1 to GD hits) adds nothing
+    // but signed zeros; skipping it halves the double work of most Gaussians of a 2-3 px footprint.
+    if constexpr (G / GD == 2)
+      if (h + GD < nh) chunk.template operator()<1>();
   }
   GeometryGrad out{horizontal_sum<double, GD>(vmx), horizontal_sum<double, GD>(vmy),
                    0.5 * horizontal_sum<double, GD>(vqa), horizontal_sum<double, GD>(vqb),
@@ -249,10 +253,10 @@ inline GeometryGrad hit_geometry_grad(const HitArrays<T>& hits, int64_t padded, 
 // that loop registers (3 more stack accesses in the wide-channel loop on AVX2), so the plain
 // backward keeps the code it had before absgrad existed.
 template <typename T, int TS, typename ChannelTerm>
-[[gnu::noinline]] GeometryGrad hit_geometry_grad_abs(const HitArrays<T>& hits, int64_t padded, T opk, T mx, T my, T qa,
-                                                     T qb, T qc, int64_t x0, int64_t y0, double* suffix,
+[[gnu::noinline]] GeometryGrad hit_geometry_grad_abs(const HitArrays<T>& hits, int64_t nh, int64_t padded, T opk, T mx,
+                                                     T my, T qa, T qb, T qc, int64_t x0, int64_t y0, double* suffix,
                                                      ChannelTerm& channel_term) {
-  return hit_geometry_grad<T, TS, true>(hits, padded, opk, mx, my, qa, qb, qc, x0, y0, suffix, channel_term);
+  return hit_geometry_grad<T, TS, true>(hits, nh, padded, opk, mx, my, qa, qb, qc, x0, y0, suffix, channel_term);
 }
 
 // dL/dw_i = g_p . c_i (+ g_depth_p z_i) for a compile-time channel count kD (RGB, depth, ...), in
@@ -595,9 +599,9 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     // The geometry loop with or without the absolute sums (one branch per Gaussian and tile).
     auto geometry = [&](auto&& term) {
       if (absgrad)
-        return hit_geometry_grad_abs<T, TS>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
+        return hit_geometry_grad_abs<T, TS>(hits, nh, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
                                             s.suffix.data(), term);
-      return hit_geometry_grad<T, TS, false>(hits, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
+      return hit_geometry_grad<T, TS, false>(hits, nh, padded, opk, g.mx[k], g.my[k], g.qa[k], g.qb[k], g.qc[k], x0, y0,
                                              s.suffix.data(), term);
     };
     if constexpr (kD > 0) {
