@@ -95,3 +95,19 @@ def test_compare_builds_times_each_checkout_in_its_own_process(capsys):
     row = next(line for line in out.splitlines() if line.startswith("| b:fwd |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert len(cells) == 3 and cells[1].endswith(" ms") and cells[2].endswith("×)")
+
+
+def test_time_raster_ops_times_each_checkout_and_refuses_another_geal_splat(capsys, tmp_path):
+    """benchmarks/time_raster_ops.py: the compositing ops of each checkout in its own process, with
+    each one's ratio to the first; a worker whose geal_splat is not the checkout's refuses to time."""
+    timer = load_script("benchmarks/time_raster_ops.py")
+    assert timer.main([REPO, REPO, "--runs", "1", "--calls", "2", "--warmup", "1", "--scenes", "b"]) == 0
+    out = capsys.readouterr().out
+    for op in ("fwd", "bwd"):
+        row = next(line for line in out.splitlines() if line.startswith(f"| b:{op} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert len(cells) == 3 and cells[1].endswith(" ms") and cells[2].endswith("×)")
+    env = dict(os.environ, PYTHONPATH=REPO)
+    done = subprocess.run([sys.executable, os.path.join(BENCHMARKS, "time_raster_ops.py"), "--worker", str(tmp_path),
+                           "--scenes", "b", "--calls", "1", "--warmup", "0"], env=env, capture_output=True, text=True)
+    assert done.returncode != 0 and "not from the checkout" in done.stderr
