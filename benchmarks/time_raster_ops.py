@@ -27,7 +27,6 @@ import os
 import statistics
 import subprocess
 import sys
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -40,7 +39,7 @@ def worker(root: str, scenes: list, ops_wanted: list, calls: int, warmup: int) -
 
     torch.set_num_threads(1)
     import geal_splat
-    from bench_isa_floors import SCENES, Case, build_scene
+    from bench_isa_floors import SCENES, Case, build_scene, cpu_time
 
     found = os.path.dirname(os.path.dirname(os.path.abspath(geal_splat.__file__)))
     if os.path.realpath(found) != os.path.realpath(root):
@@ -73,12 +72,7 @@ def worker(root: str, scenes: list, ops_wanted: list, calls: int, warmup: int) -
                 continue
             for _ in range(warmup):
                 fn()
-            times = []
-            for _ in range(calls):
-                t0 = time.thread_time()
-                fn()
-                times.append(time.thread_time() - t0)
-            out[f"{name}:{op_name}"] = statistics.median(times) * 1e3
+            out[f"{name}:{op_name}"] = statistics.median(cpu_time(fn) for _ in range(calls)) * 1e3
     return out
 
 
