@@ -10,6 +10,8 @@
 // - projection against hand-computed values;
 // - analytic backward (rasterize + projection) against central finite differences in double;
 // - identical results for 1, 2 and 3 threads (render, backward, binning of several images);
+// - the backward from the forward's hit log against the replay, bit for bit (double, and float with
+//   the log's vector copy, its arrays exactly as long as the log for the sanitizers);
 // - empty renders (N = 0) in every channel mode, and degenerate float32 projections (finite).
 #include <algorithm>
 #include <cmath>
@@ -62,20 +64,33 @@ struct ThreadsFor {
 };
 
 // A scene in projected form: I images, N Gaussians, D channels (colours shared by all images).
-struct Scene2D {
+template <typename T>
+struct Scene2DT {
   int64_t I = 1, N = 0, D = 0, W = 0, H = 0, tile = 16;
-  std::vector<double> means2d, conics, colors, opac, depths, bg;
+  std::vector<T> means2d, conics, colors, opac, depths, bg;
   std::vector<int32_t> radii;
 };
+using Scene2D = Scene2DT<double>;
+
+// The same scene with its values rounded to U.
+template <typename U>
+Scene2DT<U> cast_scene(const Scene2D& s) {
+  Scene2DT<U> t;
+  t.I = s.I; t.N = s.N; t.D = s.D; t.W = s.W; t.H = s.H; t.tile = s.tile; t.radii = s.radii;
+  auto cast = [](const std::vector<double>& v) { return std::vector<U>(v.begin(), v.end()); };
+  t.means2d = cast(s.means2d); t.conics = cast(s.conics); t.colors = cast(s.colors);
+  t.opac = cast(s.opac); t.depths = cast(s.depths); t.bg = cast(s.bg);
+  return t;
+}
 
 struct Binned {
   std::vector<int64_t> offsets;
   std::vector<int32_t> ids;
 };
 
-template <typename PF>
-Binned bin(const Scene2D& s, PF pf) {
-  IntersectArgs<double> a;
+template <typename T, typename PF>
+Binned bin(const Scene2DT<T>& s, PF pf) {
+  IntersectArgs<T> a;
   a.I = s.I; a.N = s.N; a.J = 1;
   a.means2d = s.means2d.data(); a.conics = s.conics.data(); a.opacities = s.opac.data();
   a.depths = s.depths.data(); a.radii = s.radii.data();
@@ -92,8 +107,9 @@ Binned bin(const Scene2D& s, PF pf) {
   return b;
 }
 
-RasterArgs<double> raster_args(const Scene2D& s, const Binned& b) {
-  RasterArgs<double> a;
+template <typename T>
+RasterArgs<T> raster_args(const Scene2DT<T>& s, const Binned& b) {
+  RasterArgs<T> a;
   a.I = s.I; a.N = s.N; a.D = s.D; a.Jc = 1; a.Jo = 1;
   a.width = s.W; a.height = s.H; a.tile_size = s.tile;
   a.means2d = s.means2d.data(); a.conics = s.conics.data(); a.colors = s.colors.data();
@@ -667,6 +683,65 @@ void test_thread_independence(int64_t D) {
   EXPECT(norm > 1e-3, "backward is all zero");
 }
 
+// The float hit log read back by the backward's vector copy (copy_logged_hits): a Gaussian's hits
+// in whole vectors and a masked last one, which may load past the Gaussian's own hits but never past
+// the log (HitLogView::size). The log's arrays here are exactly as long as the log, so the sanitizers
+// see any read past it. Small footprints (sigma 0.3-1.2 px) end most Gaussians' hits in a partial
+// vector. The gradients from the log equal the replay's bit for bit, on one thread (direct sums)
+// and on two (buffered).
+void test_hit_log_float_vector_copy(int64_t D, int64_t tile) {
+  Scene2D sd = random_scene(600, D, 45, 37, tile, 40 + unsigned(D + tile), true);
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<double> U(0, 1);
+  for (int64_t n = 0; n < sd.N; ++n) {
+    const double sx = 0.3 + 0.9 * U(rng), sy = 0.3 + 0.9 * U(rng), rho = 1.2 * U(rng) - 0.6;
+    const double c00 = sx * sx, c11 = sy * sy, c01 = rho * sx * sy, det = c00 * c11 - c01 * c01;
+    sd.conics[n * 3] = c11 / det; sd.conics[n * 3 + 1] = -c01 / det; sd.conics[n * 3 + 2] = c00 / det;
+  }
+  const Scene2DT<float> s = cast_scene<float>(sd);
+  const Binned b = bin(s, SerialFor{});
+  const auto a = raster_args(s, b);
+  const int64_t P = s.H * s.W;
+  std::vector<float> fc(P * s.D), fa(P);
+  std::vector<int64_t> starts(a.M + 1, -1);
+  HitLogBuilder<float> builder(a, starts.data(), int64_t(1) << 30);
+  rasterize_forward(a, 0, fc.data(), fa.data(), nullptr, static_cast<float*>(nullptr), SerialFor{}, &builder);
+  EXPECT(!builder.overflowed(), "float hit log overflowed");
+  const int64_t H = builder.total();
+  std::vector<int16_t> pixel(H);
+  std::vector<float> gauss(H), trans(H);
+  builder.write(pixel.data(), gauss.data(), trans.data(), SerialFor{});
+  int64_t whole = 0, partial = 0;
+  for (int64_t e = 0; e < a.M; ++e) {
+    const int64_t n = starts[e + 1] - starts[e];
+    if (n == 0) continue;
+    (n % kGeomLanes<float> == 0 ? whole : partial) += 1;
+  }
+  EXPECT(whole > 0 && partial > 0, "D=%lld tile=%lld: %lld whole and %lld partial hit groups, the test needs both",
+         (long long)D, (long long)tile, (long long)whole, (long long)partial);
+  std::vector<float> g(P * s.D), ga(P);
+  for (auto& x : g) x = float(U(rng) * 2 - 1);
+  for (auto& x : ga) x = float(U(rng) * 2 - 1);
+  auto run = [&](auto pf, int64_t threads, const HitLogView<float>* log) {
+    std::vector<float> out(s.N * (6 + s.D) + s.D, 0.0f);
+    float* p = out.data();
+    RasterGrads<float> grads;
+    grads.v_means2d = p; grads.v_conics = p + s.N * 2; grads.v_colors = p + s.N * 5;
+    grads.v_opacities = p + s.N * (5 + s.D); grads.v_backgrounds = p + s.N * (6 + s.D);
+    EXPECT(rasterize_backward(a, g.data(), ga.data(), grads, threads, pf, log), "float backward refused its input");
+    return out;
+  };
+  const HitLogView<float> log{starts.data(), pixel.data(), gauss.data(), trans.data(), H};
+  const auto replay = run(SerialFor{}, 1, nullptr);
+  EXPECT(run(SerialFor{}, 1, &log) == replay, "D=%lld tile=%lld: float backward from the hit log differs from the replay",
+         (long long)D, (long long)tile);
+  EXPECT(run(ThreadsFor{2}, 2, &log) == replay, "D=%lld tile=%lld: buffered float backward from the hit log differs",
+         (long long)D, (long long)tile);
+  double norm = 0;
+  for (float x : replay) norm += std::abs(x);
+  EXPECT(norm > 1e-3, "float backward is all zero");
+}
+
 // N = 0 with a depth channel (issue 13, item 5): the depth channel exists although the depths
 // pointer is null (an empty tensor's data pointer), so every pixel must be written with the
 // render's D + 1 stride: the background in the D channels, 0 in the depth channel, alpha 0. The
@@ -821,6 +896,8 @@ int main() {
   test_backward_finite_differences();
   test_thread_independence(5);  // run-time channel count: hit lists
   test_thread_independence(3);  // compile-time D: row accumulation in the forward, fused backward
+  for (int64_t tile : {8, 16})
+    for (int64_t D : {3, 5, 64}) test_hit_log_float_vector_copy(D, tile);
   if (g_failures) {
     std::fprintf(stderr, "%d failure(s)\n", g_failures);
     return 1;
