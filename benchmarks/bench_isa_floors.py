@@ -166,7 +166,29 @@ def cpu_time(fn) -> float:
 
 
 def measure(case: Case, paths, passes, repeats: int) -> dict:
-    """{(who, pass): [times]} with who = a path name or 'scalar', interleaved round by round."""
+    """{(who, pass): median time} with who = a path name or 'scalar', interleaved round by round."""
+    return {k: statistics.median(v) for k, v in measure_rounds(case, paths, passes, repeats).items()}
+
+
+def round_ratios(rounds: dict, path: str, p: str) -> dict:
+    """The speed-up of each round (the scalar baseline's time over the path's, both of that round) and
+    their median with a 95% bootstrap interval over the rounds.
+
+    A round times the path and the baseline a few milliseconds apart, so a change of the machine's
+    speed between minutes (up to 1.7x on the shared hosts) cancels in its ratio, while the ratio of the
+    two medians mixes rounds from different minutes.
+    """
+    import numpy as np
+
+    ratios = np.array(rounds[("scalar", p)]) / np.array(rounds[(path, p)])
+    rng = np.random.default_rng(0)
+    boot = np.median(rng.choice(ratios, size=(2000, len(ratios)), replace=True), axis=1)
+    return {"median": float(np.median(ratios)), "low": float(np.quantile(boot, 0.025)),
+            "high": float(np.quantile(boot, 0.975)), "rounds": len(ratios)}
+
+
+def measure_rounds(case: Case, paths, passes, repeats: int) -> dict:
+    """{(who, pass): [times, one per round]} with who = a path name or 'scalar', interleaved round by round."""
     import geal_splat
 
     times = {}
@@ -181,7 +203,7 @@ def measure(case: Case, paths, passes, repeats: int) -> dict:
                 geal_splat.set_isa(path)
                 times.setdefault((path, p), []).append(cpu_time(getattr(case, f"gs_{p}")))
             times.setdefault(("scalar", p), []).append(cpu_time(getattr(case, f"base_{p}")))
-    return {k: statistics.median(v) for k, v in times.items()}
+    return times
 
 
 def busy_core_process(core: int | None):
@@ -286,13 +308,15 @@ def run(args) -> dict:
         case = Case(build_scene(spec), mode)
         diff = case.check()
         passes = ("fwd", "fwdbwd")
-        t = measure(case, paths, passes, args.repeats)
+        raw = measure_rounds(case, paths, passes, args.repeats)
+        t = {k: statistics.median(v) for k, v in raw.items()}
         rows = []
         for p in passes:
             for path in paths:
                 ratio = t[("scalar", p)] / t[(path, p)]
                 rows.append({"pass": p, "path": path, "geal_splat_s": t[(path, p)], "scalar_s": t[("scalar", p)],
-                             "speedup": ratio, "floor": floors.get(p), "holds": None if p not in floors else ratio >= floors[p]})
+                             "speedup": ratio, "round_speedup": round_ratios(raw, path, p), "floor": floors.get(p),
+                             "holds": None if p not in floors else ratio >= floors[p]})
         doc["scenes"].append({"key": key, "label": label, "mode": mode, "max_render_diff": diff, "rows": rows})
         print(f"{label}: render diff vs baseline {diff:.2e}", flush=True)
         case.base.free()
@@ -318,14 +342,19 @@ def markdown(doc: dict) -> str:
            f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end.", "",
            f"Baseline: {doc['baseline']}.", "",
            f"Allocator (both sides, one process): {doc.get('allocator', ALLOCATORS['default'])}.", "",
-           "| scene | pass | path | geal_splat | scalar baseline | speed-up | floor | holds |",
-           "|---|---|---|---|---|---|---|---|"]
+           "*speed-up*: the baseline's median over the path's median (the verdict). *per round*: the median of "
+           "each round's own ratio, with its 95% bootstrap interval over the rounds; a round's two times are "
+           "milliseconds apart, so it is the figure a drift of the machine's speed between minutes moves least.", "",
+           "| scene | pass | path | geal_splat | scalar baseline | speed-up | per round (95% CI) | floor | holds |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for s in doc["scenes"]:
         for r in s["rows"]:
             floor = f"≥ {r['floor']:.0f}×" if r["floor"] else "–"
             holds = "–" if r["holds"] is None else ("yes" if r["holds"] else "**no**")
+            rr = r.get("round_speedup")
+            per_round = f"{rr['median']:.2f}× ({rr['low']:.2f}–{rr['high']:.2f})" if rr else "–"
             out.append(f"| {s['label']} | {r['pass']} | {r['path']} | {ms(r['geal_splat_s'])} | {ms(r['scalar_s'])} | "
-                       f"{r['speedup']:.1f}× | {floor} | {holds} |")
+                       f"{r['speedup']:.1f}× | {per_round} | {floor} | {holds} |")
     out += ["", "Baseline render against geal_splat's (max |difference|): " +
             ", ".join(f"{s['label']} {s['max_render_diff']:.1e}" for s in doc["scenes"]) + ".", "",
             "## D ≤ 4 path against the general path (2048 G of (b), 112², 1 view)", "",

@@ -64,6 +64,10 @@ def test_short_run_writes_named_tables_for_every_path(tmp_path):
         assert scene["max_render_diff"] < 1e-5
         assert {(r["path"], r["pass"]) for r in scene["rows"]} == {(p, q) for p in paths for q in ("fwd", "fwdbwd")}
         assert all(r["geal_splat_s"] > 0 and r["scalar_s"] > 0 for r in scene["rows"])
+        for r in scene["rows"]:  # one round: its own ratio is the ratio of the medians, and the whole interval
+            rr = r["round_speedup"]
+            assert rr["rounds"] == 1 and rr["low"] == rr["median"] == rr["high"]
+            assert rr["median"] == pytest.approx(r["speedup"])
     assert set(doc["contention"]["paths"]) == set(paths)
     md = (tmp_path / "floors_test.md").read_text()
     assert "ratio to control" in md and doc["cpu"] in md
@@ -83,6 +87,18 @@ def test_kept_allocator_run_says_so(tmp_path):
     assert doc["allocator"].startswith("geal.allocator.keep_freed_memory()")
     assert all(r["speedup"] > 0 for s in doc["scenes"] for r in s["rows"])
     assert not any(".tmp" in name for name in os.listdir(tmp_path))
+
+
+def test_round_ratios_pair_each_round():
+    """The per-round speed-up divides the times of one round, not medians of different rounds: a
+    machine that got twice as slow half way through gives the same ratio in every round."""
+    bench = load_script("benchmarks/bench_isa_floors.py")
+    rounds = {("scalar", "fwd"): [3.0, 3.0, 6.0, 6.0, 6.0], ("avx2", "fwd"): [1.0, 1.0, 2.0, 2.0, 2.0]}
+    r = bench.round_ratios(rounds, "avx2", "fwd")
+    assert r == {"median": 3.0, "low": 3.0, "high": 3.0, "rounds": 5}
+    rounds[("avx2", "fwd")] = [1.0, 1.5, 2.0, 3.0, 2.0]  # ratios 3, 2, 3, 2, 3
+    r = bench.round_ratios(rounds, "avx2", "fwd")
+    assert r["median"] == 3.0 and 2.0 <= r["low"] <= r["median"] <= r["high"] <= 3.0
 
 
 def test_compare_builds_times_each_checkout_in_its_own_process(capsys):
