@@ -127,3 +127,19 @@ def test_time_raster_ops_times_each_checkout_and_refuses_another_geal_splat(caps
     done = subprocess.run([sys.executable, os.path.join(BENCHMARKS, "time_raster_ops.py"), "--worker", str(tmp_path),
                            "--scenes", "b", "--calls", "1", "--warmup", "0"], env=env, capture_output=True, text=True)
     assert done.returncode != 0 and "not from the checkout" in done.stderr
+
+
+def test_scalar_baseline_flags_times_every_build(capsys):
+    """benchmarks/scalar_baseline_flags.py: the yardstick compiled with each set of flags, each timed."""
+    script = load_script("benchmarks/scalar_baseline_flags.py")  # puts benchmarks/ on sys.path
+    import scalar_baseline
+
+    before = scalar_baseline.library()
+    assert script.main(["--scene", "b", "--repeats", "1"]) == 0
+    assert scalar_baseline.library() is before  # the usual build is back for later users
+    out = capsys.readouterr().out
+    for name in script.BUILDS:
+        for p in ("fwd", "fwdbwd"):
+            assert any(line.startswith(name) and f" {p} " in line for line in out.splitlines()), (name, p)
+    with pytest.raises(SystemExit, match="--scene"):
+        script.main(["--scene", "nope"])
