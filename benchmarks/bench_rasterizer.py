@@ -186,7 +186,7 @@ def _breakdown(cfg: dict, scene: dict, torch) -> dict:
     blend_bwd = lambda: ops.rasterize_to_pixels_backward(  # noqa: E731
         m2d, con, feats, opac, dep_channel, None, tile_offsets, flat_ids, W, H, ts, expected, v_render, v_alpha,
         *hit_log)
-    g_m2d, g_con, _, _, _, _ = blend_bwd()
+    g_m2d, g_con = blend_bwd()[:2]  # (means2d, conics, colours, opacities, depths, backgrounds, absgrad)
     g_dep = torch.randn(S, C, N, generator=gen)
     proj_bwd = lambda: ops.projection_ewa_backward(  # noqa: E731
         means, quats, scales, None, viewmats, Ks, *settings, g_m2d.reshape(S, C, N, 2), g_con.reshape(S, C, N, 3), g_dep)

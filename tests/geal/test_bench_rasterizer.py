@@ -1,0 +1,29 @@
+"""benchmarks/bench_rasterizer.py: its kernel breakdown calls the ops as autograd does (a change of an
+op's outputs broke it once without any test noticing: the backward gained absgrad's seventh output)."""
+import sys
+
+import pytest
+
+from script_loader import REPO, load_script
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.mark.parametrize("render_mode", ["RGB", "RGB+ED"])
+def test_kernel_breakdown_times_every_part(render_mode):
+    bench = load_script("benchmarks/bench_rasterizer.py")
+    sys.path.insert(0, f"{REPO}/benchmarks")
+    try:
+        from geal_workload import geal_batch
+    finally:
+        sys.path.remove(f"{REPO}/benchmarks")
+    import torch
+
+    scene = geal_batch(n_objects=1, n_points=256, n_views=2, width=32, height=24, channels=3, seed=0)
+    cfg = {"tile_size": 16, "render_mode": render_mode, "warmup": 0, "repeats": 1, "min_time": 0.0}
+    result = bench._breakdown(cfg, scene, torch)
+    assert list(result["parts"]) == ["projection", "intersection (binning + sort)", "blend forward",
+                                     "blend backward", "projection backward"]
+    assert all(part["n_runs"] == 1 and part["median_s"] > 0 for part in result["parts"].values())
+    assert result["n_images"] == 2 and result["n_intersections"] > 0 and result["n_hits"] > 0
+    assert result["log_kept"] and result["blend_channels"] == (3 if render_mode == "RGB" else 4)
