@@ -374,14 +374,19 @@ def run_all(args) -> dict:
         with open(json_path) as f:
             previous = {r["key"]: r for r in json.load(f).get("runs", [])}
     cfgs = configurations(args.quick)
+    # With --only, the other groups' finished runs in --out's JSON are carried over (with --resume) instead
+    # of being dropped from the rewritten JSON and report.
+    carried = []
     if args.only:
-        cfgs = [c for c in cfgs if c["group"] in args.only.split(",")]
+        chosen = args.only.split(",")
+        carried = [previous[c["key"]] for c in cfgs if c["group"] not in chosen and c["key"] in previous]
+        cfgs = [c for c in cfgs if c["group"] in chosen]
     doc = {"quick": args.quick, "command": " ".join([os.path.basename(sys.executable)] + sys.argv),
            "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "machine": machine_info(),
            "memory_method": "peak RSS of a fresh subprocess per configuration: VmHWM from /proc/self/status, "
                             "reset (/proc/self/clear_refs) after imports and scene loading, minus the RSS at "
                             "that point ('peak − base'); the lifetime getrusage ru_maxrss is in the JSON too",
-           "sgemm_gflops": {str(t): measure_sgemm(t) for t in (1, 2)}, "runs": []}
+           "sgemm_gflops": {str(t): measure_sgemm(t) for t in (1, 2)}, "runs": list(carried)}
     cache = os.path.join(tempfile.gettempdir(), "geal_splat_bench_scenes")  # regenerable, kept out of the repo
     os.makedirs(cache, exist_ok=True)
     oracle_deadline = None

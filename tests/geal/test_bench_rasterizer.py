@@ -27,3 +27,25 @@ def test_kernel_breakdown_times_every_part(render_mode):
     assert all(part["n_runs"] == 1 and part["median_s"] > 0 for part in result["parts"].values())
     assert result["n_images"] == 2 and result["n_intersections"] > 0 and result["n_hits"] > 0
     assert result["log_kept"] and result["blend_channels"] == (3 if render_mode == "RGB" else 4)
+
+
+def test_resume_with_only_keeps_the_other_groups(tmp_path):
+    """--resume --only G re-runs (or reuses) group G and carries every other finished run over: the
+    rewritten JSON used to hold group G alone, and the report lost the rest."""
+    import argparse
+    import json
+
+    bench = load_script("benchmarks/bench_rasterizer.py")
+    cfgs = bench.configurations(True)
+    done = lambda c: {**c, "result": {"median_s": 1e-3}}  # noqa: E731  a finished run
+    previous = [done(c) for c in cfgs if c["group"] == "breakdown"]  # all reused: nothing is run again
+    other = next(c for c in cfgs if c["group"] == "a")
+    previous.append(done(other))
+    (tmp_path / "bench_rasterizer.json").write_text(json.dumps({"runs": previous}))
+    args = argparse.Namespace(quick=True, out=str(tmp_path), resume=True, only="breakdown", refresh=None,
+                              timeout=60, oracle_budget=10)
+    doc = bench.run_all(args)
+    keys = [r["key"] for r in doc["runs"]]
+    assert other["key"] in keys and len(keys) == len(previous) == len(set(keys))
+    saved = json.loads((tmp_path / "bench_rasterizer.json").read_text())
+    assert [r["key"] for r in saved["runs"]] == keys
