@@ -382,8 +382,12 @@ inline void wide_channel_terms(const Index* hp, const T* gauss, const T* trans, 
     }
 }
 
+// Hits per vector of the float log copy below (copy_logged_hits): a Gaussian's hits come in whole
+// vectors of this many and at most one partial one.
+constexpr int kLogCopyLanes = 8;
+
 // The vector part of reading one Gaussian's hits [h0, h0 + nh) from the forward's log into the
-// tile scratch (float: int16 pixels widened to the scratch's int32, 8 hits at a time): the hits,
+// tile scratch (float: int16 pixels widened to the scratch's int32, kLogCopyLanes hits at a time): the hits,
 // and each pixel's transmittance behind the hit, of which the last one written is the pixel's final
 // T (one pixel per hit of a Gaussian, so the lanes' stores never collide). The same operations as
 // the scalar loop after it, which takes what this leaves: everything from the first group holding a
@@ -400,7 +404,8 @@ inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh
   if constexpr (sizeof(T) != 4) {
     return 0;
   } else {
-    constexpr int W = 8;
+    constexpr int W = kLogCopyLanes;
+    static_assert(W == 8, "the lane index below lists 8 lanes");
     typedef int16_t P16 __attribute__((vector_size(2 * W)));
     typedef int32_t P32 __attribute__((vector_size(4 * W)));
     typedef T F __attribute__((vector_size(4 * W)));

@@ -715,7 +715,7 @@ void test_hit_log_float_vector_copy(int64_t D, int64_t tile) {
   for (int64_t e = 0; e < a.M; ++e) {
     const int64_t n = starts[e + 1] - starts[e];
     if (n == 0) continue;
-    (n % kGeomLanes<float> == 0 ? whole : partial) += 1;
+    (n % kLogCopyLanes == 0 ? whole : partial) += 1;  // the copy's vectors, not the geometry loop's
   }
   EXPECT(whole > 0 && partial > 0, "D=%lld tile=%lld: %lld whole and %lld partial hit groups, the test needs both",
          (long long)D, (long long)tile, (long long)whole, (long long)partial);
