@@ -167,7 +167,12 @@ def cpu_time(fn) -> float:
 
 def measure(case: Case, paths, passes, repeats: int) -> dict:
     """{(who, pass): median time} with who = a path name or 'scalar', interleaved round by round."""
-    return {k: statistics.median(v) for k, v in measure_rounds(case, paths, passes, repeats).items()}
+    return medians(measure_rounds(case, paths, passes, repeats))
+
+
+def medians(rounds: dict) -> dict:
+    """{(who, pass): median time} of measure_rounds' per-round times."""
+    return {k: statistics.median(v) for k, v in rounds.items()}
 
 
 def round_ratios(rounds: dict, path: str, p: str) -> dict:
@@ -309,7 +314,7 @@ def run(args) -> dict:
         diff = case.check()
         passes = ("fwd", "fwdbwd")
         raw = measure_rounds(case, paths, passes, args.repeats)
-        t = {k: statistics.median(v) for k, v in raw.items()}
+        t = medians(raw)
         rows = []
         for p in passes:
             for path in paths:
