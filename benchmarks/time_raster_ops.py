@@ -55,17 +55,21 @@ def worker(root: str, scenes: list, ops_wanted: list, calls: int, warmup: int) -
         m2, con, dep, radii = case.projected
         W, H = case.scene["width"], case.scene["height"]
         opac, col = case.scene["opacities"], case.scene["colors"]
+        # The scene's render mode: a depth channel ("+D", "+ED": the GEAL batch) is composited by the
+        # ops themselves, from the projection's depths.
+        depth = dep if case.mode.endswith("D") else None
+        expected = case.mode.endswith("ED")
         offsets, ids = ops.intersect_tiles(m2, con, opac, dep, radii, W, H, 16)
-        fwd_out = ops.rasterize_to_pixels(m2, con, col, opac, None, None, offsets, ids, W, H, 16, 0, False, True)
+        fwd_out = ops.rasterize_to_pixels(m2, con, col, opac, depth, None, offsets, ids, W, H, 16, 0, expected, True)
         render_cot = case.cot_render.reshape(fwd_out[0].shape)
         alpha_cot = case.cot_alpha.reshape(fwd_out[1].shape)
 
         def fwd():
-            ops.rasterize_to_pixels(m2, con, col, opac, None, None, offsets, ids, W, H, 16, 0, False, True)
+            ops.rasterize_to_pixels(m2, con, col, opac, depth, None, offsets, ids, W, H, 16, 0, expected, True)
 
         def bwd():
-            ops.rasterize_to_pixels_backward(m2, con, col, opac, None, None, offsets, ids, W, H, 16, False, render_cot,
-                                             alpha_cot, fwd_out[4], fwd_out[5], fwd_out[6])
+            ops.rasterize_to_pixels_backward(m2, con, col, opac, depth, None, offsets, ids, W, H, 16, expected,
+                                             render_cot, alpha_cot, fwd_out[4], fwd_out[5], fwd_out[6])
 
         for op_name, fn in (("fwd", fwd), ("bwd", bwd)):
             if op_name not in ops_wanted:

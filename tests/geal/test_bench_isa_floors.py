@@ -129,6 +129,19 @@ def test_time_raster_ops_times_each_checkout_and_refuses_another_geal_splat(caps
     assert done.returncode != 0 and "not from the checkout" in done.stderr
 
 
+def test_time_raster_ops_composites_the_depth_channel_of_an_expected_depth_scene(monkeypatch):
+    """time_raster_ops' worker runs a scene in its render mode: the GEAL batch is RGB+ED, and its ops
+    take the depths (the cotangents have D + 1 channels; without them the worker failed on it)."""
+    timer = load_script("benchmarks/time_raster_ops.py")
+    monkeypatch.syspath_prepend(BENCHMARKS)  # the worker imports its scenes from bench_isa_floors
+    import bench_isa_floors
+
+    tiny = ("ed", "tiny RGB+ED", dict(objects=1, object=0, gaussians=64, channels=5, views=[0]), "RGB+ED", {})
+    monkeypatch.setattr(bench_isa_floors, "SCENES", bench_isa_floors.SCENES + [tiny])
+    times = timer.worker(REPO, ["ed"], ["fwd", "bwd"], calls=1, warmup=0)
+    assert set(times) == {"ed:fwd", "ed:bwd"} and all(t > 0 for t in times.values())
+
+
 def test_scalar_baseline_flags_times_every_build(capsys):
     """benchmarks/scalar_baseline_flags.py: the yardstick compiled with each set of flags, each timed."""
     script = load_script("benchmarks/scalar_baseline_flags.py")  # puts benchmarks/ on sys.path
