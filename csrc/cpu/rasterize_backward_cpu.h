@@ -452,6 +452,21 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
   const bool depth = a.has_depth();
   const auto [image, x0, y0, tw, th] = a.tile_rect(item);
   const int64_t e0 = a.tile_offsets[item];
+  if (a.range_end(item) == e0) {
+    // No Gaussian touches the tile: every pixel keeps T = 1 and the only gradient is the
+    // background's, g_p * 1 summed as below. Without a background the tile reads nothing (its
+    // per-pixel set-up, and with wide channels its cotangent rows, were the cost of about half the
+    // tiles of an object's view).
+    std::fill(s.vbg.begin(), s.vbg.end(), T(0));
+    if (a.backgrounds)
+      for (int64_t ly = 0; ly < th; ++ly) {
+        const T* g_row = v_out + image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS) * Dout;
+        for (int64_t lx = 0; lx < tw; ++lx)
+          for (int64_t d = 0; d < D; ++d) s.vbg[d] += g_row[lx * Dout + d] * T(1);
+      }
+    sink.background(image, item, s.vbg.data());
+    return;
+  }
   TileList<T>& g = s.g;
   // The tile's cotangent rows come from memory (a wide render is far larger than the caches): ask
   // for every cache line of them first, and gather the tile's Gaussians while they arrive.

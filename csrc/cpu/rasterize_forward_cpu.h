@@ -88,6 +88,39 @@ void write_planar_tile(const RasterArgs<T>& a, const T* planar, const TileState<
   }
 }
 
+// Writes a tile that no Gaussian touches: transmittance 1 at every pixel, so the colours are the
+// background (0 without one), alpha and depth 0, and the top-K lists empty. The same values, bit for
+// bit, as the blend's own write-out (0 + 1 * bg, 1 - 1, 0 / max(0, eps)), without its accumulator
+// fill and copy: about half the tiles of an object's view are empty (21 of 49 in scene (b), 2201 of
+// 4704 in the GEAL batch), and with 64 channels their accumulators were 73 KB of stores each.
+template <typename T>
+void write_empty_tile(const RasterArgs<T>& a, int64_t image, int64_t x0, int64_t y0, int64_t tw, int64_t th,
+                      const T* bg, int64_t K, T* out_colors, T* out_alphas, int32_t* topk_ids, T* topk_weights) {
+  const int64_t D = a.D, Dout = a.out_channels();
+  // With a background, the tile's first pixel gets the values (depth channel 0) and every other
+  // pixel a copy of it; without one, each image row of the tile is a run of tw * Dout zeros.
+  T* const first = out_colors + ((image * a.height + y0) * a.width + x0) * Dout;
+  if (bg) {
+    T* f = first;
+    for (int64_t d = 0; d < D; ++d) f[d] = T(0) + T(1) * bg[d];
+    if (Dout > D) f[D] = T(0);
+  }
+  for (int64_t ly = 0; ly < th; ++ly) {
+    const int64_t pix0 = (image * a.height + y0 + ly) * a.width + x0;
+    T* o = out_colors + pix0 * Dout;
+    if (bg) {
+      for (int64_t lx = ly == 0 ? 1 : 0; lx < tw; ++lx) std::copy(first, first + Dout, o + lx * Dout);
+    } else {
+      std::fill(o, o + tw * Dout, T(0));
+    }
+    std::fill(out_alphas + pix0, out_alphas + pix0 + tw, T(0));
+    if (K > 0) {
+      std::fill(topk_ids + pix0 * K, topk_ids + (pix0 + tw) * K, int32_t(-1));
+      std::fill(topk_weights + pix0 * K, topk_weights + (pix0 + tw) * K, T(0));
+    }
+  }
+}
+
 // One tile size (TS) and channel count class (kD, see channels.h) of the forward.
 template <typename T, int TS, int kD, typename ParallelFor>
 void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ext, int64_t K, T* out_colors,
@@ -114,6 +147,12 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     std::vector<T, AlignedAllocator<T>> planar(row_mode ? (kD + 1) * TS * TS : 0);
     for (int64_t item = begin; item < end; ++item) {
       const auto [image, x0, y0, tw, th] = a.tile_rect(item);
+      if (a.range_end(item) == a.tile_offsets[item]) {
+        write_empty_tile(a, image, x0, y0, tw, th, a.backgrounds ? a.backgrounds + image * D : nullptr, K, out_colors,
+                         out_alphas, topk_ids, topk_weights);
+        if (chunk && !log->add(0)) chunk = nullptr;  // the item's (empty) share of the log
+        continue;
+      }
       g.gather(a, &ext, image, a.tile_offsets[item], a.range_end(item), x0, y0, tw, th);
       st.reset(tw, th);
       if (row_mode) {

@@ -172,6 +172,37 @@ def test_modes_tiles_backgrounds(tile_size, render_mode, with_bg):
     assert kernel["render"].shape[-1] == {"RGB": 3, "D": 1, "ED": 1, "RGB+D": 4, "RGB+ED": 4}[render_mode]
 
 
+# --------------------------------------------------------------------------------- empty tiles
+
+
+@pytest.mark.parametrize("d", [3, 7])
+@pytest.mark.parametrize("render_mode", ["RGB", "RGB+ED", "RGB+D"])
+@pytest.mark.parametrize("with_bg", [False, True])
+def test_empty_tiles(d, render_mode, with_bg):
+    # Small Gaussians gathered near the image's centre at 48x40 with 8-pixel tiles: most tiles hold no
+    # Gaussian, which the kernels write and differentiate without blending (background, alpha 0,
+    # depth 0, empty top-K; only the background has a gradient there). Both channel paths (D <= 4 in
+    # row mode, and the general one), with top-K in the second (which leaves row mode).
+    scene = make_scene(n=18, width=48, height=40, d=d, spread=0.15, seed=40 + d, backgrounds=with_bg)
+    scene["scales"] = scene["scales"] * 0.4
+    topk = 0 if d == 3 else 3
+    kernel, ref = run_both(scene, render_mode=render_mode, tile_size=8, topk=topk,
+                           grad_inputs=GRAD_INPUTS if with_bg else GRAD_INPUTS[:-1])
+    check(kernel, ref, min_coverage=0.02)
+    meta = kernel["meta"]
+    counts = torch.diff(torch.cat([meta["tile_offsets"].flatten(), torch.tensor([meta["flat_ids"].numel()])]))
+    assert (counts == 0).float().mean() > 0.4 and (counts > 0).any(), "scene does not leave most tiles empty"
+    empty = ref["alphas"][..., 0] == 0
+    assert empty.float().mean() > 0.3
+    expected_bg = scene["backgrounds"][:, None, None, :] if with_bg else torch.zeros(d, dtype=torch.float64)
+    torch.testing.assert_close(kernel["render"][..., :d][empty], expected_bg.expand(*empty.shape, d)[empty], rtol=0, atol=0)
+    if render_mode != "RGB":
+        assert (kernel["render"][..., d][empty] == 0).all()
+    if topk:
+        assert (meta["topk_ids"][empty] == -1).all() and (meta["topk_weights"][empty] == 0).all()
+        torch.testing.assert_close(meta["topk_ids"], ref["meta"]["topk_ids"])
+
+
 # --------------------------------------------------------------------------------- batch dims
 
 
