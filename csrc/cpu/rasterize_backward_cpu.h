@@ -421,9 +421,8 @@ inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh
       std::memcpy(&p16, log.pixel + h0 + h, sizeof(p16));
       const P32 p = own ? __builtin_convertvector(p16, P32) : P32{} + kPadPixel<TS>;
       const P32 ok = ~own | ((p >= 0) & ((p & (TS - 1)) < tw32) & ((p >> kTileShift<TS>) < th32));
-      int32_t all = -1;
-      for (int i = 0; i < W; ++i) all &= ok[i];
-      if (!all) break;
+      // Every lane fits: one movemask (the lane-by-lane AND was 3% of scene (b)'s backward instructions).
+      if (mask_bits<float, W>(ok) != (1u << W) - 1) break;
       F gauss, trans;
       std::memcpy(&gauss, log.gauss + h0 + h, sizeof(gauss));
       std::memcpy(&trans, log.trans + h0 + h, sizeof(trans));
@@ -477,28 +476,32 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     __builtin_prefetch(first + tw * Dout - 1);
   }
   g.gather(a, ext, image, e0, a.range_end(item), x0, y0, tw, th);
-  // The tile's pixels row by row (a row's pixels are consecutive in the image): their image index,
-  // depth and alpha cotangents, and with D <= 4 the colour cotangents in planar rows.
+  // The tile's pixels row by row (a row's pixels are consecutive in the image): their alpha
+  // cotangents, and where something reads them their image index (a background, or wide channels),
+  // depth cotangent and expected-depth sum, and with D <= 4 the colour cotangents in planar rows.
+  const bool bg_or_wide = a.backgrounds || kD == 0, expected_depth = depth && a.expected_depth;
   for (int64_t ly = 0; ly < th; ++ly) {
     const int64_t row0 = image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS);
     const T* __restrict g_row = v_out + row0 * Dout;
-    const T* __restrict va_row = v_alpha + row0;
     const int64_t p0 = ly * TS;
-    for (int64_t lx = 0; lx < tw; ++lx) {
-      s.pix[p0 + lx] = row0 + lx;
-      s.va[p0 + lx] = va_row[lx];
-      s.accd[p0 + lx] = 0;
-    }
-    if (depth) {
+    std::copy(v_alpha + row0, v_alpha + row0 + tw, s.va.data() + p0);
+    if (bg_or_wide)
+      for (int64_t lx = 0; lx < tw; ++lx) s.pix[p0 + lx] = row0 + lx;
+    if (expected_depth) std::fill(s.accd.data() + p0, s.accd.data() + p0 + tw, 0.0);
+    if (depth)
       for (int64_t lx = 0; lx < tw; ++lx) s.gdep[p0 + lx] = g_row[lx * Dout + D];
-    } else {
-      for (int64_t lx = 0; lx < tw; ++lx) s.gdep[p0 + lx] = T(0);
-    }
-    if constexpr (kD > 0)
-      for (int d = 0; d < kD; ++d) {
-        T* __restrict dst = s.planar.data() + d * (TS * TS + 1) + p0;
-        for (int64_t lx = 0; lx < tw; ++lx) dst[lx] = g_row[lx * Dout + d];
+    if constexpr (kD > 0) {
+      T* __restrict dst = s.planar.data() + p0;
+      if (!depth) {
+        // Pixels of kD interleaved channels: a compile-time stride, which the compiler turns into
+        // whole-vector loads and shuffles (with the run-time stride, a scalar load per value).
+        for (int64_t lx = 0; lx < tw; ++lx)
+          for (int d = 0; d < kD; ++d) dst[d * (TS * TS + 1) + lx] = g_row[lx * kD + d];
+      } else {
+        for (int64_t lx = 0; lx < tw; ++lx)
+          for (int d = 0; d < kD; ++d) dst[d * (TS * TS + 1) + lx] = g_row[lx * (kD + 1) + d];
       }
+    }
   }
 
   // The hits of each Gaussian, grouped by Gaussian in blend order, each group padded to whole
@@ -576,7 +579,16 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
   // suffix_p = T_final (g . bg - g_alpha), the part of dL/dalpha_i common to every Gaussian i.
   const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
   std::fill(s.vbg.begin(), s.vbg.end(), T(0));
-  for (int64_t ly = 0; ly < th; ++ly)
+  if (!bg && !expected_depth) {
+    // The common case as a loop of whole vectors: suffix_p = T_final (0 - g_alpha).
+    for (int64_t ly = 0; ly < th; ++ly) {
+      const T* __restrict tr = s.ftrans.data() + ly * TS;
+      const T* __restrict va = s.va.data() + ly * TS;
+      double* __restrict su = s.suffix.data() + ly * TS;
+      for (int64_t lx = 0; lx < tw; ++lx) su[lx] = double(tr[lx]) * (0.0 - double(va[lx]));
+    }
+  }
+  for (int64_t ly = 0; ly < th && (bg || expected_depth); ++ly)
     for (int64_t lx = 0; lx < tw; ++lx) {
       const int64_t p = ly * TS + lx;
       const T trans = s.ftrans[p];
