@@ -39,6 +39,8 @@ struct RasterArgs {
   int64_t tiles_y() const { return (height + tile_size - 1) / tile_size; }
   int64_t tiles() const { return tiles_x() * tiles_y(); }
   int64_t range_end(int64_t item) const { return item + 1 < I * tiles() ? tile_offsets[item + 1] : M; }
+  // Whether no Gaussian touches the item's tile (its range of flat_ids is empty).
+  bool tile_is_empty(int64_t item) const { return range_end(item) == tile_offsets[item]; }
   // Where work item `item` (image-major over the tiles) lies: its image and its pixel rectangle
   // [x0, x0 + tw) x [y0, y0 + th) (partial at the right and bottom borders).
   struct TileRect {

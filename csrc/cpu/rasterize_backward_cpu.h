@@ -451,9 +451,9 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
   const bool depth = a.has_depth();
   const auto [image, x0, y0, tw, th] = a.tile_rect(item);
   const int64_t e0 = a.tile_offsets[item];
-  if (a.range_end(item) == e0) {
+  if (a.tile_is_empty(item)) {
     // No Gaussian touches the tile: every pixel keeps T = 1 and the only gradient is the
-    // background's, g_p * 1 summed as below. Without a background the tile reads nothing (its
+    // background's, g_p * T summed as below (T = 1: the same sums). Without a background the tile reads nothing (its
     // per-pixel set-up, and with wide channels its cotangent rows, were the cost of about half the
     // tiles of an object's view).
     std::fill(s.vbg.begin(), s.vbg.end(), T(0));
@@ -461,7 +461,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       for (int64_t ly = 0; ly < th; ++ly) {
         const T* g_row = v_out + image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS) * Dout;
         for (int64_t lx = 0; lx < tw; ++lx)
-          for (int64_t d = 0; d < D; ++d) s.vbg[d] += g_row[lx * Dout + d] * T(1);
+          for (int64_t d = 0; d < D; ++d) s.vbg[d] += g_row[lx * Dout + d];
       }
     sink.background(image, item, s.vbg.data());
     return;
@@ -491,15 +491,18 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     if (depth)
       for (int64_t lx = 0; lx < tw; ++lx) s.gdep[p0 + lx] = g_row[lx * Dout + D];
     if constexpr (kD > 0) {
+      // The pixels' kD channels, interleaved with stride Dout = kD (+ 1 with depth): a compile-time
+      // stride, which the compiler turns into whole-vector loads and shuffles (with the run-time
+      // stride, a scalar load per value).
       T* __restrict dst = s.planar.data() + p0;
-      if (!depth) {
-        // Pixels of kD interleaved channels: a compile-time stride, which the compiler turns into
-        // whole-vector loads and shuffles (with the run-time stride, a scalar load per value).
+      auto deinterleave = [&]<int kStride>() {
         for (int64_t lx = 0; lx < tw; ++lx)
-          for (int d = 0; d < kD; ++d) dst[d * (TS * TS + 1) + lx] = g_row[lx * kD + d];
+          for (int d = 0; d < kD; ++d) dst[d * (TS * TS + 1) + lx] = g_row[lx * kStride + d];
+      };
+      if (depth) {
+        deinterleave.template operator()<kD + 1>();
       } else {
-        for (int64_t lx = 0; lx < tw; ++lx)
-          for (int d = 0; d < kD; ++d) dst[d * (TS * TS + 1) + lx] = g_row[lx * (kD + 1) + d];
+        deinterleave.template operator()<kD>();
       }
     }
   }
@@ -587,12 +590,12 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       double* __restrict su = s.suffix.data() + ly * TS;
       for (int64_t lx = 0; lx < tw; ++lx) su[lx] = double(tr[lx]) * (0.0 - double(va[lx]));
     }
-  }
-  for (int64_t ly = 0; ly < th && (bg || expected_depth); ++ly)
+  } else {
+    for (int64_t ly = 0; ly < th; ++ly)
     for (int64_t lx = 0; lx < tw; ++lx) {
       const int64_t p = ly * TS + lx;
       const T trans = s.ftrans[p];
-      if (depth && a.expected_depth) {
+      if (expected_depth) {
         // out = depth_sum / max(alpha, eps) with alpha = 1 - T: d/d depth_sum and d/d alpha.
         const T alpha = T(1) - trans, denom = std::max(alpha, T(kExpectedDepthMinAlpha));
         const T g_ed = s.gdep[p];
@@ -609,6 +612,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       }
       s.suffix[p] = double(trans) * (g_bg - double(s.va[p]));
     }
+  }
   sink.background(image, item, s.vbg.data());
   const SinkRows rows = sink.rows(image);
 

@@ -93,20 +93,19 @@ void write_planar_tile(const RasterArgs<T>& a, const T* planar, const TileState<
 // bit, as the blend's own write-out (0 + 1 * bg, 1 - 1, 0 / max(0, eps)), without its accumulator
 // fill and copy: about half the tiles of an object's view are empty (21 of 49 in scene (b), 2201 of
 // 4704 in the GEAL batch), and with 64 channels their accumulators were 73 KB of stores each.
-template <typename T>
+template <typename T, int TS>
 void write_empty_tile(const RasterArgs<T>& a, int64_t image, int64_t x0, int64_t y0, int64_t tw, int64_t th,
                       const T* bg, int64_t K, T* out_colors, T* out_alphas, int32_t* topk_ids, T* topk_weights) {
   const int64_t D = a.D, Dout = a.out_channels();
   // With a background, the tile's first pixel gets the values (depth channel 0) and every other
   // pixel a copy of it; without one, each image row of the tile is a run of tw * Dout zeros.
-  T* const first = out_colors + ((image * a.height + y0) * a.width + x0) * Dout;
+  T* const first = out_colors + image_pixel<TS>(image, a.height, a.width, x0, y0, 0) * Dout;
   if (bg) {
-    T* f = first;
-    for (int64_t d = 0; d < D; ++d) f[d] = T(0) + T(1) * bg[d];
-    if (Dout > D) f[D] = T(0);
+    for (int64_t d = 0; d < D; ++d) first[d] = T(0) + T(1) * bg[d];
+    if (Dout > D) first[D] = T(0);
   }
   for (int64_t ly = 0; ly < th; ++ly) {
-    const int64_t pix0 = (image * a.height + y0 + ly) * a.width + x0;
+    const int64_t pix0 = image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS);
     T* o = out_colors + pix0 * Dout;
     if (bg) {
       for (int64_t lx = ly == 0 ? 1 : 0; lx < tw; ++lx) std::copy(first, first + Dout, o + lx * Dout);
@@ -147,9 +146,9 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     std::vector<T, AlignedAllocator<T>> planar(row_mode ? (kD + 1) * TS * TS : 0);
     for (int64_t item = begin; item < end; ++item) {
       const auto [image, x0, y0, tw, th] = a.tile_rect(item);
-      if (a.range_end(item) == a.tile_offsets[item]) {
-        write_empty_tile(a, image, x0, y0, tw, th, a.backgrounds ? a.backgrounds + image * D : nullptr, K, out_colors,
-                         out_alphas, topk_ids, topk_weights);
+      const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
+      if (a.tile_is_empty(item)) {
+        write_empty_tile<T, TS>(a, image, x0, y0, tw, th, bg, K, out_colors, out_alphas, topk_ids, topk_weights);
         if (chunk && !log->add(0)) chunk = nullptr;  // the item's (empty) share of the log
         continue;
       }
@@ -205,7 +204,6 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
         for (; k < g.size; ++k) log->entry_start()[e0 + k] = chunk->size;  // after the tile went opaque
         if (!log->add(chunk->size - item_hits0)) chunk = nullptr;
       }
-      const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
       if (row_mode) {
         if constexpr (kD > 0) write_planar_tile<T, TS, kD>(a, planar.data(), st, image, x0, y0, tw, th, bg, out_colors, out_alphas);
         continue;
