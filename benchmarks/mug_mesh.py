@@ -1,0 +1,38 @@
+"""Write a y-up mug mesh that is not geal-synth's: a closed cylinder body (radius 4 cm, height 10 cm)
+and a torus handle (major radius 3 cm, tube radius 7 mm) on its +x side, built with trimesh. A
+check of `geal predict` on a mesh the model never saw:
+
+    python benchmarks/mug_mesh.py /tmp/mug.obj
+    geal predict --checkpoint RUN/stage2/best.pt --points /tmp/mug.obj --question "Where would you grasp this mug?"
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+
+def mug_mesh():
+    """trimesh.Trimesh of the mug, y up, in metres."""
+    import trimesh
+
+    body = trimesh.creation.cylinder(radius=0.04, height=0.10, sections=64)  # axis z
+    handle = trimesh.creation.torus(major_radius=0.03, minor_radius=0.007, major_sections=64, minor_sections=24)
+    handle.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1, 0, 0]))  # ring in the x-z plane
+    handle.apply_translation([0.045, 0.0, 0.0])
+    mug = trimesh.util.concatenate([body, handle])
+    mug.apply_transform(trimesh.transformations.rotation_matrix(-math.pi / 2, [1, 0, 0]))  # z up -> y up
+    return mug
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("path", help="output mesh (.obj, .ply, .stl, .glb)")
+    args = ap.parse_args(argv)
+    mug_mesh().export(args.path)
+    print(f"wrote {args.path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
