@@ -86,6 +86,9 @@ class StageConfig:
             about one cloud side by side) instead of samples drawn independently. The gradient then
             compares questions on the same shape, which is the signal a question-conditioned model
             needs, and the 3D branch encodes each cloud once per batch.
+        negative_questions: per training object, this many extra samples that ask about an
+            affordance the object's class does not have, with an all-zero mask
+            (geal.data.negatives); 0 adds none.
     """
 
     epochs: int = 50
@@ -102,6 +105,7 @@ class StageConfig:
     checkpoint_every_steps: int = 0
     max_steps_per_epoch: int = 0
     group_by_object: bool = False
+    negative_questions: int = 0
 
 
 @dataclass
@@ -249,7 +253,7 @@ def _check_stage(stage: StageConfig, name: str) -> None:
     for key in positive_ints:
         if getattr(stage, key) < 1:
             raise ValueError(f"{name}.{key}: expected an integer >= 1, got {getattr(stage, key)!r}")
-    for key in ("checkpoint_every_steps", "max_steps_per_epoch"):
+    for key in ("checkpoint_every_steps", "max_steps_per_epoch", "negative_questions"):
         if getattr(stage, key) < 0:
             raise ValueError(f"{name}.{key}: expected an integer >= 0, got {getattr(stage, key)!r}")
     if not stage.lr > 0:

@@ -598,6 +598,11 @@ def train_stage(run_config: RunConfig, stage: int, out_dir: str, data_root: Opti
                              f"validation: generate at least {3 * len(SYNTH_CLASSES)} objects)") from error
         if len(train_set) == 0:
             raise ValueError(f"{root!r}: the training split ({setting}) is empty")
+        if stage_cfg.negative_questions:
+            from geal.data.negatives import add_negative_questions
+
+            added = add_negative_questions(train_set, stage_cfg.negative_questions, run_config.seed)
+            say(f"stage {stage}: {added} negative questions added (affordances the object's class lacks, zero masks)")
 
         # Same initial weights on every rank (DDP also broadcasts rank 0's at wrap time).
         seed_everything(derived_seed(run_config.seed, stage, 0xC0FFEE))
@@ -851,7 +856,10 @@ def _changed_training_keys(saved: dict, run_config: RunConfig, stage: int) -> li
     theirs = dict(saved.get(name, {}))
     mine = dataclasses.asdict(run_config.stage(stage))
     ignored = {"epochs", "checkpoint_every_steps"}
-    changed = [f"{name}.{k}" for k in sorted(set(theirs) | set(mine)) if k not in ignored and theirs.get(k) != mine.get(k)]
+    defaults = dataclasses.asdict(type(run_config.stage(stage))())
+    # A key the checkpoint predates counts as its default (an older run resumes under a newer geal).
+    changed = [f"{name}.{k}" for k in sorted(set(theirs) | set(mine))
+               if k not in ignored and theirs.get(k, defaults.get(k)) != mine.get(k)]
     if saved.get("seed") != run_config.seed:
         changed.append("seed")
     return changed

@@ -30,7 +30,11 @@ def soft_dice(pred: Tensor, target: Tensor, smooth: float = 1.0) -> Tensor:
     """Soft Dice loss of the positive and the negative class, per sample (dim 0), averaged.
 
     Returns dice_pos + dice_neg with dice = 1 - (2 sum(p t) + s) / (sum p + sum t + s); the
-    negative term (on 1-p, 1-t) keeps all-negative samples informative.
+    negative term (on 1-p, 1-t) keeps all-negative samples informative. A sample whose target is
+    all zero (a negative question, geal.data.negatives) gets no positive term: it would be
+    1 - s / (sum p + s), which is near 1 unless the probabilities summed over the whole cloud stay
+    under s, and in training it drove every probability to 0 (validation aIoU 1%). Samples with
+    any positive target are scored exactly as before.
     """
     _check_pair(pred, target)
     p = pred.flatten(1)
@@ -39,7 +43,11 @@ def soft_dice(pred: Tensor, target: Tensor, smooth: float = 1.0) -> Tensor:
     def dice(a: Tensor, b: Tensor) -> Tensor:
         return 1.0 - (2.0 * (a * b).sum(1) + smooth) / (a.sum(1) + b.sum(1) + smooth)
 
-    return (dice(p, t) + dice(1.0 - p, 1.0 - t)).mean()
+    positive = dice(p, t)
+    has_positive = t.amax(1) > 0
+    if not bool(has_positive.all()):
+        positive = positive * has_positive.to(positive.dtype)
+    return (positive + dice(1.0 - p, 1.0 - t)).mean()
 
 
 def affordance_loss(pred_prob: Tensor, target: Tensor, dice_weight: float = 3.0) -> Tensor:

@@ -26,6 +26,20 @@ def test_dice_perfect_and_worst():
     assert float(soft_dice(z, z)) < 1e-6 and float(soft_dice(torch.full((1, 4), 0.9), z)) > 0.5
 
 
+def test_dice_of_an_all_zero_target_has_no_positive_term():
+    # A negative question's target is all zero: its positive Dice would be 1 - 1 / (sum p + 1), near 1
+    # for any map whose probabilities sum over 1, so it is left out and only the negative Dice scores it.
+    z = torch.zeros(1, 2048)
+    small = torch.full((1, 2048), 0.01)
+    neg_only = 1 - (2 * (1 - small).sum() + 1) / ((1 - small).sum() + 2048 + 1)
+    assert torch.allclose(soft_dice(small, z), neg_only)
+    # in a mixed batch the positive sample is scored exactly as alone, and the batch mean keeps B
+    t = (torch.rand(1, 2048) > 0.9).float()
+    p = torch.rand(1, 2048)
+    both = soft_dice(torch.cat([p, small]), torch.cat([t, z]))
+    assert torch.allclose(both, (soft_dice(p, t) + neg_only) / 2)
+
+
 def test_affordance_loss_combines_and_backpropagates():
     t = torch.rand(3, 50)
     p = torch.rand(3, 50, requires_grad=True)

@@ -5,6 +5,7 @@ the model is the tiny configuration of training_fixtures. Stage 1 runs once per 
 stage-2 tests start from its checkpoint.
 """
 import dataclasses
+import math
 import os
 
 import pytest
@@ -223,3 +224,33 @@ def test_grouped_epoch_order_keeps_objects_together_and_covers_every_sample():
     assert sorted(ranks[0] + ranks[1]) == sorted(batches)
     with pytest.raises(ValueError, match="exactly once"):
         EpochOrder(15, 4, 1, single, groups=groups[:-1])
+
+
+def test_resume_compares_stage_settings_and_reads_missing_keys_as_defaults():
+    from geal.train import _changed_training_keys
+
+    config = tiny_run_config()
+    saved = {"stage2": dataclasses.asdict(config.stage2), "seed": config.seed}
+    assert _changed_training_keys(saved, config, 2) == []
+    older = dict(saved, stage2={k: v for k, v in saved["stage2"].items() if k != "negative_questions"})
+    assert _changed_training_keys(older, config, 2) == []  # a checkpoint that predates the key
+    config.stage2.negative_questions = 2
+    assert _changed_training_keys(older, config, 2) == ["stage2.negative_questions"]
+    config.stage2.epochs += 5  # more epochs is how a finished run trains further
+    assert _changed_training_keys(older, config, 2) == ["stage2.negative_questions"]
+
+
+def test_negative_questions_join_the_training_split(tiny_data, tmp_path):
+    # stage 2 of the 3D branch with one negative question per training object: the trainer says how
+    # many it added, each object's batch group grows by one, and training runs on them
+    config = tiny_run_config(epochs=1, batch_size=4, negative_questions=1, group_by_object=True)
+    config.model = dict(config.model, use_2d=False, use_cam=False)
+    messages = []
+    result = train_stage(config, 2, str(tmp_path / "run"), data_root=str(tiny_data), progress=False,
+                         log=messages.append)
+    from geal.data import open_dataset
+
+    objects = {e[0] for e in open_dataset(str(tiny_data), "train", training=True).entries}
+    added = [m for m in messages if "negative questions added" in m]
+    assert added and added[0].startswith(f"stage 2: {len(objects)} negative questions added")
+    assert result.epochs_done == 1 and all(math.isfinite(row["train_loss"]) for row in result.history)

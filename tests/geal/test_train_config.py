@@ -47,6 +47,8 @@ def test_save_then_load_round_trips(tmp_path):
     ({"model": {"no_such_field": 1}}, r"model.*unknown key.*'no_such_field'.*GEALConfig"),
     ({"model": {"lr": 1e-3}}, r"'lr' is a training setting.*stage1\.lr"),
     ({"model": {"feature_dim": 30}}, r"model.*feature_dim"),
+    ({"stage2": {"negative_questions": -1}}, r"stage2\.negative_questions: expected an integer >= 0"),
+    ({"stage2": {"negative_questions": 1.5}}, r"stage2\.negative_questions: expected an integer"),
     ({"seed": -3}, r"seed: expected an integer >= 0"),
     ([1, 2], "expected a mapping"),
 ])
