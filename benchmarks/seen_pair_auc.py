@@ -20,6 +20,7 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)  # bench_geal
 
 
 def trained_pair_test_set(data: str):
@@ -42,7 +43,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=os.path.join(HERE, "results"))
     args = parser.parse_args(argv)
 
-    from geal.atomic import atomic_write
+    from bench_geal import sample_ci  # each sample the mean of its seeds, then the bootstrap
+    from geal.atomic import atomic_write_text
     from geal.baselines import fitted_baselines
     from geal.checkpoint import load_for_inference
     from geal.data import open_dataset
@@ -65,11 +67,9 @@ def main(argv=None) -> int:
             result = evaluate_model(model, test, progress=False, return_samples=True)
             per_seed.append(100 * result["overall"]["auc"])
             per_sample.append(result["samples"]["auc"])
-        # per sample, the mean of its seeds (None where its AUC is undefined: a one-class mask)
-        means = [sum(x for x in v if x is not None) / max(1, sum(x is not None for x in v))
-                 if any(x is not None for x in v) else None for v in zip(*per_sample)]
+        percent = [[None if v is None else 100 * v for v in run] for run in per_sample]
         rows[name] = {"checkpoints": [os.path.abspath(p) for p in paths], "per_seed_auc": per_seed,
-                      "seed_ci": seed_ci(per_seed), "bootstrap": bootstrap_ci([100 * m for m in means if m is not None])}
+                      "seed_ci": seed_ci(per_seed), "bootstrap": sample_ci(percent)}
     train = open_dataset(args.data, "train", setting="unseen", training=False)
     for name, predictor in fitted_baselines(train).items():
         result = evaluate_predictor(predictor, test, progress=False, desc=name, return_samples=True)
@@ -92,11 +92,9 @@ def main(argv=None) -> int:
             lines.append(f"| {name} | – | – | – | {boot} |")
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"seen_pair_auc_{args.name}")
-    with atomic_write(stem + ".json", "w", encoding="utf-8") as handle:
-        handle.write(json.dumps({"data": os.path.abspath(args.data), "samples": len(test), "rows": rows},
-                                indent=2) + "\n")
-    with atomic_write(stem + ".md", "w", encoding="utf-8") as handle:
-        handle.write("\n".join(lines) + "\n")
+    atomic_write_text(stem + ".json", json.dumps({"data": os.path.abspath(args.data), "samples": len(test),
+                                                  "rows": rows}, indent=2) + "\n")
+    atomic_write_text(stem + ".md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"wrote {stem}.json, .md")
     return 0

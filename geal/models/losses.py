@@ -43,10 +43,8 @@ def soft_dice(pred: Tensor, target: Tensor, smooth: float = 1.0) -> Tensor:
     def dice(a: Tensor, b: Tensor) -> Tensor:
         return 1.0 - (2.0 * (a * b).sum(1) + smooth) / (a.sum(1) + b.sum(1) + smooth)
 
-    positive = dice(p, t)
-    has_positive = t.amax(1) > 0
-    if not bool(has_positive.all()):
-        positive = positive * has_positive.to(positive.dtype)
+    # x 1 is exact, so the samples with a positive target keep their bits (and their gradients)
+    positive = dice(p, t) * (t.amax(1) > 0).to(p.dtype)
     return (positive + dice(1.0 - p, 1.0 - t)).mean()
 
 
