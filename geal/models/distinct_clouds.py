@@ -30,8 +30,16 @@ class DistinctClouds:
         return self.points.shape[0] == self.inverse.shape[0]
 
     def per_sample(self, values: Tensor) -> Tensor:
-        """values [U, ...] -> [B, ...] (the tensor itself when every cloud is distinct)."""
-        return values if self.all_distinct else values[self.inverse]
+        """values [U, ...] -> [B, ...] (the tensor itself when every cloud is distinct).
+
+        index_select, not ``values[self.inverse]``: the backward of advanced indexing is an
+        accumulating index_put, which ATen runs on CPU (float32, 32768+ elements, 2+ threads) with
+        atomic adds from every thread; where one cloud's gradients come from samples on both threads
+        their order follows the scheduler, and one training run no longer repeats another (stage 2
+        drifted in the last bits at random steps when a core was busy). index_select's backward,
+        index_add, sums each cloud's samples in batch order on any number of threads.
+        """
+        return values if self.all_distinct else values.index_select(0, self.inverse)
 
     @classmethod
     def of(cls, points: Tensor) -> "DistinctClouds":
