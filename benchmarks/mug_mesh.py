@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+FORMATS = (".obj", ".ply", ".stl", ".glb", ".off")  # meshes trimesh writes and `geal predict` reads
 
 
 def mug_mesh():
@@ -27,9 +32,14 @@ def mug_mesh():
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("path", help="output mesh (.obj, .ply, .stl, .glb)")
+    ap.add_argument("path", help="output mesh (" + ", ".join(FORMATS) + ")")
     args = ap.parse_args(argv)
-    mug_mesh().export(args.path)
+    from geal.atomic import atomic_save
+
+    kind = os.path.splitext(args.path)[1].lower()
+    if kind not in FORMATS:
+        raise ValueError(f"path: expected a mesh file name ending in one of {', '.join(FORMATS)}, got {args.path!r}")
+    atomic_save(args.path, lambda name: mug_mesh().export(name, file_type=kind[1:]))  # no half-written mesh
     print(f"wrote {args.path}")
     return 0
 

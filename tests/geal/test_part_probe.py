@@ -71,3 +71,11 @@ def test_mug_mesh_is_y_up_with_the_handle_on_plus_x(tmp_path):
     assert y1 - y0 == pytest.approx(0.10, abs=1e-6)  # the body's height is along y
     assert x1 == pytest.approx(0.045 + 0.03 + 0.007, abs=1e-3) and x0 == pytest.approx(-0.04, abs=1e-3)
     assert z1 == pytest.approx(0.04, abs=1e-3)  # the handle ring lies in the x-y plane, inside the body's depth
+    assert [p.name for p in tmp_path.iterdir()] == ["mug.obj"]  # written through a temporary, none left
+
+
+def test_mug_mesh_rejects_a_name_trimesh_cannot_write(tmp_path):
+    script = load_script("benchmarks/mug_mesh.py")
+    with pytest.raises(ValueError, match="path: expected a mesh file name"):
+        script.main([str(tmp_path / "mug.txt")])
+    assert not list(tmp_path.iterdir())
