@@ -272,6 +272,40 @@ def test_cam_runs_once_per_distinct_cloud_with_the_same_loss_in_eval():
     assert torch.allclose(out["cam_loss"], distinct["cam_loss"], rtol=1e-5)
 
 
+def test_no_backward_of_a_grouped_batch_accumulates_through_an_index_put():
+    """Stage 2's loss on a grouped batch (clouds asked several questions) holds no advanced-indexing
+    gather with a repeated index. Its backward is an accumulating index_put, which ATen runs on CPU
+    with atomic adds from every thread: the gradient's bits then follow the scheduler and two equal
+    training runs drift apart (benchmarks/results/training_repeatability.md). Boolean masks and
+    repeat-free indices write each element once and are allowed."""
+    torch.manual_seed(0)
+    m = GEAL(tiny_config())
+    m.set_stage(2)
+    m.train()
+    pts = cloud(B=2)
+    batch = torch.stack([pts[0], pts[0], pts[1], pts[1], pts[1], pts[0]])  # cloud 1 across the middle
+    questions = [QUESTIONS[0], QUESTIONS[1]] * 3
+    out = m(batch, questions, ["mug"] * 6, branches=("3d", "cam"))
+    loss = out["score3d"].mean() + out["cam_loss"]
+    nodes, stack, seen = [], [loss.grad_fn], set()
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        nodes.append(node)
+        stack.extend(next_node for next_node, _ in node.next_functions)
+    gathers = [n for n in nodes if type(n).__name__ == "IndexBackward0"]
+    for node in gathers:
+        indices = [i for i in node._saved_indices if i is not None]
+        if all(i.dtype == torch.bool for i in indices):
+            continue
+        flat = torch.stack(torch.broadcast_tensors(*indices)).reshape(len(indices), -1)
+        assert torch.unique(flat, dim=1).shape[1] == flat.shape[1], \
+            f"{node.name()} gathers with a repeated index: its backward adds in scheduler order"
+    assert any(type(n).__name__ == "IndexSelectBackward0" for n in nodes)  # the gather back to samples
+
+
 def test_ablations_build_what_they_say():
     m = GEAL(tiny_config(use_2d=False, use_cam=False, use_gafm=False))
     assert m.backbone is None and m.cam is None and m.gafm3d is None
