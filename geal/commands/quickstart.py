@@ -17,9 +17,9 @@ DEFAULT_OUT = "runs/quickstart"
 DESCRIPTION = """\
 Run GEAL end to end on generated data: generate geal-synth, train stage 1 and stage 2 (quickstart
 configuration), evaluate seen / unseen / the corruption suite, and write a report folder
-(report.md, loss_curves.png, heatmaps.png, results/*.json). About 12 minutes on 2 quiet CPU cores
-(an estimate: half the CPU time of the busy run) and about 22 when other jobs keep the machine busy
-(22.4 min measured on 2 threads at load 2-4); README states the machine and load. Rerunning with the same
+(report.md, loss_curves.png, heatmaps.png, results/*.json). About 9 minutes on 2 quiet CPU cores
+(8.8 min measured on 2 threads, nothing else running) and about 22 when other jobs keep the machine busy
+(22.4 min measured on 2 threads at load 2-4); README states the machines and loads. Rerunning with the same
 --out reuses finished steps (data, suite) and resumes training.
 """
 
