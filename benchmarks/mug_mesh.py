@@ -14,7 +14,11 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
-FORMATS = (".obj", ".ply", ".stl", ".glb", ".off")  # meshes trimesh writes and `geal predict` reads
+
+from geal.pointcloud_io import MESH_SUFFIXES  # noqa: E402
+
+# the mesh files `geal predict` reads, but .gltf, which trimesh writes as several files
+FORMATS = tuple(s for s in (".ply",) + MESH_SUFFIXES if s != ".gltf")
 
 
 def mug_mesh():
@@ -35,7 +39,6 @@ def main(argv=None) -> int:
     ap.add_argument("path", help="output mesh (" + ", ".join(FORMATS) + ")")
     args = ap.parse_args(argv)
     from geal.atomic import atomic_save
-
     kind = os.path.splitext(args.path)[1].lower()
     if kind not in FORMATS:
         raise ValueError(f"path: expected a mesh file name ending in one of {', '.join(FORMATS)}, got {args.path!r}")
