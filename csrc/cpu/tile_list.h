@@ -68,15 +68,19 @@ struct GaussianExtents {
     // cost as much as the extents).
     using namespace rect_lanes;
     constexpr int W = kRectLanes;
-    alignas(64) double mx[W], my[W], qa[W], qb[W], qc[W], L[W];
+    alignas(64) double mx[W], my[W], qa[W], qb[W], qc[W], L[W], eps[W];
     for (int64_t n0 = 0; n0 < a.N; n0 += W) {
       const int w = int(std::min<int64_t>(W, a.N - n0));
       for (int j = 0; j < W; ++j) {
         const int64_t n = n0 + std::min(j, w - 1);  // the tail repeats the last Gaussian
         mx[j] = m2[n * 2 + 0]; my[j] = m2[n * 2 + 1];
         qa[j] = q[n * 3 + 0]; qb[j] = q[n * 3 + 1]; qc[j] = q[n * 3 + 2];
-        L[j] = sigma_threshold(op[n]);
       }
+      // The binning's polynomial log instead of a libm call per Gaussian (a third of the records'
+      // time with 20,000 Gaussians). It is within 1e-11 (relative) of sigma_threshold, whose 1e-4
+      // margin lies outside alpha >= 1/255: a pixel the two disagree on is never blended, so the
+      // skip test (sa <= thr) and the box decide nothing differently. Lanes past w are not written.
+      sigma_threshold_bounds(op + n0, w, L, eps);
       const V l = load(L), qav = load(qa), qcv = load(qc), qbv = load(qb);
       const auto [det, rx, ry] = conic_extents(l, qav, qbv, qcv);
       constexpr double kMax = std::numeric_limits<double>::max();
