@@ -410,8 +410,69 @@ inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh
     typedef int32_t P32 __attribute__((vector_size(4 * W)));
     typedef T F __attribute__((vector_size(4 * W)));
     const int32_t tw32 = int32_t(tw), th32 = int32_t(th);
-    const P32 lane = {0, 1, 2, 3, 4, 5, 6, 7};
     int64_t h = 0;
+#if GEAL_SPLAT_ISA_LEVEL == 1
+    // SSE2: the same operations on two 4-lane halves in intrinsics. GCC lowers the 32-byte vector
+    // types above (no register holds them) lane by lane through the stack: 150 stack accesses in
+    // the SSE2 backward tile's inner loops, most of them here (check_stack_traffic.py).
+    (void)sizeof(P16);
+    (void)sizeof(P32);
+    (void)sizeof(F);
+    const __m128i lane_lo = _mm_setr_epi32(0, 1, 2, 3), lane_hi = _mm_setr_epi32(4, 5, 6, 7);
+    const __m128i pad = _mm_set1_epi32(kPadPixel<TS>), col_mask = _mm_set1_epi32(TS - 1);
+    const __m128i twv = _mm_set1_epi32(tw32), thv = _mm_set1_epi32(th32), minus_one = _mm_set1_epi32(-1);
+    const __m128 opv = _mm_set1_ps(opk), alpha_max = _mm_set1_ps(T(kAlphaMax)), one = _mm_set1_ps(T(1));
+    // ~own | ((p >= 0) & ((p & (TS - 1)) < tw) & ((p >> shift) < th)), as the vector code below.
+    const auto fits = [&](__m128i p, __m128i own) {
+      const __m128i in_tile = _mm_and_si128(
+          _mm_cmpgt_epi32(p, minus_one),
+          _mm_and_si128(_mm_cmplt_epi32(_mm_and_si128(p, col_mask), twv),
+                        _mm_cmplt_epi32(_mm_srai_epi32(p, kTileShift<TS>), thv)));
+      return _mm_or_si128(_mm_andnot_si128(own, minus_one), in_tile);
+    };
+    // ftrans[pp[i]] = behind[i], lanes in increasing order.
+    const auto scatter4 = [&](const int32_t* pp, __m128 behind) {
+      _mm_store_ss(ftrans + pp[0], behind);
+      _mm_store_ss(ftrans + pp[1], _mm_shuffle_ps(behind, behind, 0x55));
+      _mm_store_ss(ftrans + pp[2], _mm_movehl_ps(behind, behind));
+      _mm_store_ss(ftrans + pp[3], _mm_shuffle_ps(behind, behind, 0xff));
+    };
+    for (; h < nh; h += W) {
+      const bool partial = h + W > nh;
+      if (partial && h0 + h + W > log.size) break;
+      const __m128i owned = _mm_set1_epi32(partial ? int32_t(nh - h) : W);
+      const __m128i own_lo = _mm_cmplt_epi32(lane_lo, owned), own_hi = _mm_cmplt_epi32(lane_hi, owned);
+      const __m128i p16 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(log.pixel + h0 + h));
+      // int16 -> int32 with sign: each pixel in a lane's high half, shifted down arithmetically.
+      const __m128i wide_lo = _mm_srai_epi32(_mm_unpacklo_epi16(p16, p16), 16);
+      const __m128i wide_hi = _mm_srai_epi32(_mm_unpackhi_epi16(p16, p16), 16);
+      const __m128i p_lo = _mm_or_si128(_mm_and_si128(own_lo, wide_lo), _mm_andnot_si128(own_lo, pad));
+      const __m128i p_hi = _mm_or_si128(_mm_and_si128(own_hi, wide_hi), _mm_andnot_si128(own_hi, pad));
+      const __m128i ok = _mm_and_si128(fits(p_lo, own_lo), fits(p_hi, own_hi));
+      if (_mm_movemask_ps(_mm_castsi128_ps(ok)) != 0xf) break;
+      __m128 g_lo = _mm_loadu_ps(log.gauss + h0 + h), g_hi = _mm_loadu_ps(log.gauss + h0 + h + 4);
+      __m128 t_lo = _mm_loadu_ps(log.trans + h0 + h), t_hi = _mm_loadu_ps(log.trans + h0 + h + 4);
+      if (partial) {
+        g_lo = _mm_and_ps(g_lo, _mm_castsi128_ps(own_lo));
+        g_hi = _mm_and_ps(g_hi, _mm_castsi128_ps(own_hi));
+        t_lo = _mm_and_ps(t_lo, _mm_castsi128_ps(own_lo));
+        t_hi = _mm_and_ps(t_hi, _mm_castsi128_ps(own_hi));
+      }
+      int32_t* pp = hits.p + h;
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(pp), p_lo);
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(pp + 4), p_hi);
+      _mm_storeu_ps(hits.gauss + h, g_lo);
+      _mm_storeu_ps(hits.gauss + h + 4, g_hi);
+      _mm_storeu_ps(hits.trans + h, t_lo);
+      _mm_storeu_ps(hits.trans + h + 4, t_hi);
+      // minps(raw, max) is raw < max ? raw : max, NaN included: hit_alpha's clamp.
+      const __m128 a_lo = _mm_min_ps(_mm_mul_ps(opv, g_lo), alpha_max), a_hi = _mm_min_ps(_mm_mul_ps(opv, g_hi), alpha_max);
+      scatter4(pp, _mm_mul_ps(t_lo, _mm_sub_ps(one, a_lo)));
+      scatter4(pp + 4, _mm_mul_ps(t_hi, _mm_sub_ps(one, a_hi)));
+    }
+    return std::min(h, nh);
+#else
+    const P32 lane = {0, 1, 2, 3, 4, 5, 6, 7};
     for (; h < nh; h += W) {
       const bool partial = h + W > nh;
       if (partial && h0 + h + W > log.size) break;
@@ -439,6 +500,7 @@ inline int64_t copy_logged_hits(const HitLogView<T>& log, int64_t h0, int64_t nh
       for (int i = 0; i < W; ++i) ftrans[p[i]] = behind[i];
     }
     return std::min(h, nh);
+#endif
   }
 }
 
