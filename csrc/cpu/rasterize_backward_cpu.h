@@ -373,12 +373,23 @@ inline void wide_channel_terms(const Index* hp, const T* gauss, const T* trans, 
   }
   if (vectors == 0)
     for (int64_t h = 0; h < nh; ++h) gc_out[h] = T(0);
-  for (int64_t d = vectors * VL; d < D; ++d)
+  // The channels past the last whole vector, in one pass over the hits: a pass per channel re-read
+  // every hit's weight and pixel once per channel, and D = 5 to 7 (all tail) ran slower than 64
+  // channels. Each sum adds its terms in the same order as before (gc_out[h] by channel, vcol[d] by
+  // hit); without FMA the bits are the same, with it GCC contracted the old vectorised per-channel
+  // loop differently (geometry gradients within float rounding of the old ones).
+  const int64_t d_tail = vectors * VL;
+  if (d_tail < D)
     for (int64_t h = 0; h < nh; ++h) {
       const T w = hit_alpha(opk, gauss[h]) * trans[h];
-      const T g = v_out[pix[hp[h]] * Dout + d];
-      gc_out[h] += g * ck[d];
-      vcol[d] += w * g;
+      const T* gp = v_out + pix[hp[h]] * Dout;
+      T gc = gc_out[h];
+      for (int64_t d = d_tail; d < D; ++d) {
+        const T g = gp[d];
+        gc += g * ck[d];
+        vcol[d] += w * g;
+      }
+      gc_out[h] = gc;
     }
 }
 
