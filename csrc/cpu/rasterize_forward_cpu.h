@@ -35,34 +35,43 @@ inline void topk_insert(T* kw, int32_t* kid, int32_t& count, int64_t K, T w, int
   kid[pos] = id;
 }
 
-// A compile-time channel count (kD <= 4) without top-K accumulates the weighted channels of a row's
-// lanes straight into a planar tile accumulator ([kD + depth, TS * TS]), a few vector FMAs per row,
-// instead of one scalar update per hit from the hit list.
+// Channel counts up to this many (and a compile-time kD <= 4) accumulate by rows without top-K (see
+// RowAccumulator). Per row vector that is D vector FMAs however few of its lanes hit, against a
+// compaction and D / W FMAs plus a scalar tail per hit from the hit list: rows win for few channels
+// (5 to 15 channels, all tail, ran about 1.6x slower than 4 on the hit list), hits for many.
+constexpr int64_t kRowModeMaxChannels = 16;
+
+// Without top-K and with few channels, the weighted channels of a row's lanes go straight into a
+// planar tile accumulator ([D + depth, TS * TS]), a few vector FMAs per row, instead of one update
+// per hit from the hit list. kD > 0 fixes D at compile time; kD = 0 reads it from `D`.
 template <typename T, int TS, int kD>
 struct RowAccumulator {
   bool compact;       // hits still wanted (the hit log)
-  T* acc;             // [kD (+ 1 with depth), TS * TS]
+  T* acc;             // [D (+ 1 with depth), TS * TS]
   const T* c;         // the Gaussian's colour row
   T z;                // its depth
   bool depth;
+  int64_t D = kD;     // the channel count (only read when kD == 0)
   template <typename V>
   void row(int64_t ly, int64_t x, V w) const {
     using L = Lanes<T, kBlendLanes<T, TS>>;
     T* base = acc + ly * TS + x;
-    for (int d = 0; d < kD; ++d) L::store(base + d * TS * TS, L::load(base + d * TS * TS) + w * c[d]);
-    if (depth) L::store(base + kD * TS * TS, L::load(base + kD * TS * TS) + w * z);
+    const int64_t nd = kD > 0 ? kD : D;
+    for (int64_t d = 0; d < nd; ++d) L::store(base + d * TS * TS, L::load(base + d * TS * TS) + w * c[d]);
+    if (depth) L::store(base + nd * TS * TS, L::load(base + nd * TS * TS) + w * z);
   }
 };
 
-// Writes a row-mode tile (planar accumulator [kD (+ depth), TS * TS], see RowAccumulator) to the
-// interleaved outputs: a compile-time channel loop over each image row's contiguous pixels, and the
-// background and depth tests hoisted out of it (the per-pixel loop over a run-time D was a sixth of
-// the 2048-Gaussian forward's compositing time outside the blend).
+// Writes a row-mode tile (planar accumulator [D (+ depth), TS * TS], see RowAccumulator) to the
+// interleaved outputs: a channel loop (compile-time for kD > 0) over each image row's contiguous
+// pixels, and the background and depth tests hoisted out of it (the per-pixel loop over a run-time D
+// was a sixth of the 2048-Gaussian forward's compositing time outside the blend).
 template <typename T, int TS, int kD>
 void write_planar_tile(const RasterArgs<T>& a, const T* planar, const TileState<T, TS>& st, int64_t image, int64_t x0,
                        int64_t y0, int64_t tw, int64_t th, const T* bg, T* out_colors, T* out_alphas) {
   const bool depth = a.has_depth();
-  const int64_t Dout = kD + (depth ? 1 : 0);
+  const int64_t nd = kD > 0 ? kD : a.D;
+  const int64_t Dout = nd + (depth ? 1 : 0);
   for (int64_t ly = 0; ly < th; ++ly) {
     const int64_t pix0 = image_pixel<TS>(image, a.height, a.width, x0, y0, ly * TS);
     T* o = out_colors + pix0 * Dout;
@@ -70,7 +79,7 @@ void write_planar_tile(const RasterArgs<T>& a, const T* planar, const TileState<
     const T* row = planar + ly * TS;
     if (!bg && !depth) {
       for (int64_t lx = 0; lx < tw; ++lx) {
-        for (int d = 0; d < kD; ++d) o[lx * kD + d] = row[d * TS * TS + lx];
+        for (int64_t d = 0; d < nd; ++d) o[lx * nd + d] = row[d * TS * TS + lx];
         oa[lx] = T(1) - st.final_trans(ly * TS + lx);
       }
       continue;
@@ -78,10 +87,10 @@ void write_planar_tile(const RasterArgs<T>& a, const T* planar, const TileState<
     for (int64_t lx = 0; lx < tw; ++lx) {
       const T trans = st.final_trans(ly * TS + lx), alpha = T(1) - trans;
       T* op = o + lx * Dout;
-      for (int d = 0; d < kD; ++d) op[d] = row[d * TS * TS + lx] + (bg ? trans * bg[d] : T(0));
+      for (int64_t d = 0; d < nd; ++d) op[d] = row[d * TS * TS + lx] + (bg ? trans * bg[d] : T(0));
       if (depth) {
-        const T dsum = row[kD * TS * TS + lx];
-        op[kD] = a.expected_depth ? dsum / std::max(alpha, T(kExpectedDepthMinAlpha)) : dsum;
+        const T dsum = row[nd * TS * TS + lx];
+        op[nd] = a.expected_depth ? dsum / std::max(alpha, T(kExpectedDepthMinAlpha)) : dsum;
       }
       oa[lx] = alpha;
     }
@@ -140,10 +149,11 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
     // Tile-local accumulator [TS * TS, Dp] with 64-byte rows: the image rows of a wide render are
     // neither aligned nor contiguous, and the per-hit loads and stores would straddle cache lines.
     // Row mode (see RowAccumulator) uses the planar accumulator instead.
-    const bool row_mode = kD > 0 && K == 0;
+    const bool row_mode = K == 0 && (kD > 0 || D <= kRowModeMaxChannels);
+    const int64_t nd = kD > 0 ? kD : D;
     const int64_t Dp = kD > 0 ? kD : (D + kBlock<T> - 1) / kBlock<T> * kBlock<T>;
     std::vector<T, AlignedAllocator<T>> acc(row_mode ? 0 : TS * TS * Dp), accd(row_mode ? 0 : TS * TS);
-    std::vector<T, AlignedAllocator<T>> planar(row_mode ? (kD + 1) * TS * TS : 0);
+    std::vector<T, AlignedAllocator<T>> planar(row_mode ? (nd + 1) * TS * TS : 0);
     for (int64_t item = begin; item < end; ++item) {
       const auto [image, x0, y0, tw, th] = a.tile_rect(item);
       const T* bg = a.backgrounds ? a.backgrounds + image * D : nullptr;
@@ -183,7 +193,7 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
           log->entry_start()[e0 + k] = chunk->size;
         }
         if (row_mode) {
-          const RowAccumulator<T, TS, kD> rows{chunk != nullptr, planar.data(), g.col[k], g.z[k], depth};
+          const RowAccumulator<T, TS, kD> rows{chunk != nullptr, planar.data(), g.col[k], g.z[k], depth, nd};
           const int64_t nh = blend_gaussian<T, TS>(g, k, px0, py0, st, hits, rows);
           if (chunk) chunk->size += nh;
           continue;
@@ -205,7 +215,7 @@ void rasterize_forward_impl(const RasterArgs<T>& a, const GaussianExtents<T>& ex
         if (!log->add(chunk->size - item_hits0)) chunk = nullptr;
       }
       if (row_mode) {
-        if constexpr (kD > 0) write_planar_tile<T, TS, kD>(a, planar.data(), st, image, x0, y0, tw, th, bg, out_colors, out_alphas);
+        write_planar_tile<T, TS, kD>(a, planar.data(), st, image, x0, y0, tw, th, bg, out_colors, out_alphas);
         continue;
       }
       for (int64_t ly = 0; ly < th; ++ly)

@@ -135,13 +135,24 @@ def check_projection_meta(kernel, ref, rtol=1e-9, atol=1e-9):
 # ------------------------------------------------------------------------------------ channels
 
 
-@pytest.mark.parametrize("d", [1, 3, 4, 64, 129, 512])
+# 1-4: compile-time row mode; 5-16: row mode with a run-time count (kRowModeMaxChannels); 17 and up:
+# the hit-list path (whole vectors and a tail).
+@pytest.mark.parametrize("d", [1, 3, 4, 5, 8, 16, 17, 64, 129, 512])
 def test_channels(d):
     big = d >= 64
     scene = make_scene(d=d, n=10 if big else 24, width=12 if big else 20, height=10 if big else 16, seed=d)
     kernel, ref = run_both(scene, render_mode="RGB+ED")
     check(kernel, ref)
     check_projection_meta(kernel, ref)
+
+
+@pytest.mark.parametrize("d", [6, 16])
+@pytest.mark.parametrize("render_mode", ["RGB", "RGB+ED"])
+def test_run_time_row_mode_with_backgrounds(d, render_mode):
+    # The row-mode write-out adds T * background per channel for a run-time channel count.
+    scene = make_scene(d=d, n=24, width=23, height=17, seed=90 + d, backgrounds=True)
+    kernel, ref = run_both(scene, render_mode=render_mode)
+    check(kernel, ref)
 
 
 # ------------------------------------------------------------------------------------ cameras
