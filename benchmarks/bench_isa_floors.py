@@ -12,8 +12,8 @@ median of the rounds. geal_splat's time is the whole ``rasterization()`` call (p
 compositing; forward under no_grad, or forward + ``autograd.grad`` of (render, alphas) with fixed
 random cotangents to every input). The baseline's render is checked against geal_splat's first.
 
-Also measured: the D <= 4 path against the general one on the same Gaussians (4 channels against
-5, and RGB against 64 channels); and scene (b) on 2 threads while a busy-loop process pinned to the
+Also measured: the D <= 4 path (rows, compile-time channel count) against the wider counts on the
+same Gaussians: 5 channels (rows with a run-time count on every path) and 64 (the hit list); and scene (b) on 2 threads while a busy-loop process pinned to the
 last core keeps it busy, against 1 thread without it (wall time, every path, median of
 --contention-repeats interleaved rounds): the whole call, the ops after projection (binning,
 compositing forward and backward) and the projection forward alone. The floor: at most 1.5x.
@@ -49,7 +49,9 @@ SCENES = [
     ("a", "(a) GEAL 8 obj x 12 views 112^2, 2048 G, 64 ch + ED", dict(objects=8, gaussians=2048, channels=64,
                                                                       views=None), "RGB+ED", {"fwdbwd": 4.0}),
 ]
-# The D <= 4 path against the general one: the same 2048 Gaussians of (b), only the channels differ.
+# The D <= 4 path against wider channel counts: the same 2048 Gaussians of (b), only the channels differ.
+# 5 channels take the forward's rows with a run-time count on every path (kRowModeMaxChannels in
+# csrc/cpu/rasterize_forward_cpu.h: 14, 24 or 16 by path), 64 the hit list.
 CHANNEL_SCENES = [(d, dict(objects=1, object=6, gaussians=2048, channels=d, views=[4])) for d in (3, 4, 5, 64)]
 
 
@@ -362,11 +364,14 @@ def markdown(doc: dict) -> str:
                        f"{r['speedup']:.1f}× | {per_round} | {floor} | {holds} |")
     out += ["", "Baseline render against geal_splat's (max |difference|): " +
             ", ".join(f"{s['label']} {s['max_render_diff']:.1e}" for s in doc["scenes"]) + ".", "",
-            "## D ≤ 4 path against the general path (2048 G of (b), 112², 1 view)", "",
+            "## D ≤ 4 path against wider channel counts (2048 G of (b), 112², 1 view)", "",
+            "Forward kernels: rows with a compile-time count (D ≤ 4), rows with a run-time count (5 channels on "
+            "every path), the hit list (64). The backward takes a compile-time count for D ≤ 4, a run-time one "
+            "otherwise.", "",
             "| channels | kernel path | " + " | ".join(f"{p} fwd | {p} fwd+bwd" for p in doc["paths"]) + " |",
             "|---|---|" + "---|---|" * len(doc["paths"])]
     for c in doc["channels"]:
-        kind = "D ≤ 4" if c["channels"] <= 4 else "general"
+        kind = "D ≤ 4" if c["channels"] <= 4 else "run-time rows" if c["channels"] <= 14 else "hit list"
         out.append(f"| {c['channels']} | {kind} | " + " | ".join(f"{ms(c[f'{p}_fwd_s'])} | {ms(c[f'{p}_fwdbwd_s'])}"
                                                                 for p in doc["paths"]) + " |")
     return "\n".join(out + contention_markdown(doc["contention"])) + "\n"
