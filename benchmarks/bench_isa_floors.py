@@ -51,8 +51,18 @@ SCENES = [
 ]
 # The D <= 4 path against wider channel counts: the same 2048 Gaussians of (b), only the channels differ.
 # 5 channels take the forward's rows with a run-time count on every path (kRowModeMaxChannels in
-# csrc/cpu/rasterize_forward_cpu.h: 14, 24 or 16 by path), 64 the hit list.
-CHANNEL_SCENES = [(d, dict(objects=1, object=6, gaussians=2048, channels=d, views=[4])) for d in (3, 4, 5, 64)]
+# csrc/cpu/rasterize_forward_cpu.h: 14, 24 or 16 by path), 17 (GEAL's training render) rows on avx2 and
+# the hit list on baseline and avx512, 64 the hit list.
+CHANNEL_SCENES = [(d, dict(objects=1, object=6, gaussians=2048, channels=d, views=[4])) for d in (3, 4, 5, 17, 64)]
+# The forward kernel of each count, per path: kRowModeMaxChannels of csrc/cpu/rasterize_forward_cpu.h.
+ROW_MODE_MAX_CHANNELS = {"baseline": 14, "avx2": 24, "avx512": 16}
+
+
+def forward_kernel(channels: int, path: str) -> str:
+    """Which forward kernel a render of `channels` channels takes on `path`."""
+    if channels <= 4:
+        return "rows (compile-time D)"
+    return "rows (run-time D)" if channels <= ROW_MODE_MAX_CHANNELS[path] else "hit list"
 
 
 ALLOCATORS = {"default": "glibc's defaults",
@@ -365,13 +375,12 @@ def markdown(doc: dict) -> str:
     out += ["", "Baseline render against geal_splat's (max |difference|): " +
             ", ".join(f"{s['label']} {s['max_render_diff']:.1e}" for s in doc["scenes"]) + ".", "",
             "## D ≤ 4 path against wider channel counts (2048 G of (b), 112², 1 view)", "",
-            "Forward kernels: rows with a compile-time count (D ≤ 4), rows with a run-time count (5 channels on "
-            "every path), the hit list (64). The backward takes a compile-time count for D ≤ 4, a run-time one "
-            "otherwise.", "",
+            "Forward kernel per path in the second column (rows with a compile-time or a run-time channel count, "
+            "or the hit list). The backward takes a compile-time count for D ≤ 4, a run-time one otherwise.", "",
             "| channels | kernel path | " + " | ".join(f"{p} fwd | {p} fwd+bwd" for p in doc["paths"]) + " |",
             "|---|---|" + "---|---|" * len(doc["paths"])]
     for c in doc["channels"]:
-        kind = "D ≤ 4" if c["channels"] <= 4 else "run-time rows" if c["channels"] <= 14 else "hit list"
+        kind = ", ".join(f"{p}: {forward_kernel(c['channels'], p)}" for p in doc["paths"])
         out.append(f"| {c['channels']} | {kind} | " + " | ".join(f"{ms(c[f'{p}_fwd_s'])} | {ms(c[f'{p}_fwdbwd_s'])}"
                                                                 for p in doc["paths"]) + " |")
     return "\n".join(out + contention_markdown(doc["contention"])) + "\n"

@@ -156,3 +156,18 @@ def test_scalar_baseline_flags_times_every_build(capsys):
             assert any(line.startswith(name) and f" {p} " in line for line in out.splitlines()), (name, p)
     with pytest.raises(SystemExit, match="--scene"):
         script.main(["--scene", "nope"])
+
+
+def test_channel_table_names_the_kernels_the_extension_uses():
+    """The channel table's kernel names follow kRowModeMaxChannels of the C++ forward, per level."""
+    import re
+
+    with open(os.path.join(REPO, "csrc", "cpu", "rasterize_forward_cpu.h")) as f:
+        line = next(l for l in f if l.startswith("constexpr int64_t kRowModeMaxChannels"))
+    avx512, avx2, rest = (int(x) for x in re.findall(r"\? (\d+) : GEAL_SPLAT_ISA_LEVEL == 2 \? (\d+) : (\d+);", line)[0])
+    bench = run_with_benchmarks_importable(lambda b: b)
+    assert bench.ROW_MODE_MAX_CHANNELS == {"baseline": rest, "avx2": avx2, "avx512": avx512}
+    assert bench.forward_kernel(4, "avx2") == "rows (compile-time D)"
+    assert bench.forward_kernel(avx2, "avx2") == "rows (run-time D)"
+    assert bench.forward_kernel(avx2 + 1, "avx2") == "hit list"
+    assert bench.forward_kernel(rest + 1, "baseline") == "hit list"
