@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/compare_builds.py CHECKOUT_A CHECKOUT_B [...] [--rounds 3] [--isa avx2]
-        [--cases b:fwd b:fwdbwd b20k:fwd b20k:fwdbwd] [--calls 200]
+        [--cases b:fwd b:fwdbwd b20k:fwd b20k:fwdbwd ch17:fwd] [--calls 200]
 
 Each CHECKOUT is a source tree whose geal_splat extension is built in place (``python setup.py
 build_ext --inplace``, or a git worktree of another revision). For every round and case, each
@@ -32,8 +32,11 @@ import geal_splat
 if os.environ.get("ISA"):
     geal_splat.set_isa(os.environ["ISA"])
 key, passname, calls = sys.argv[1], sys.argv[2], int(sys.argv[3])
-spec = next(s for s in B.SCENES if s[0] == key)
-case = B.Case(B.build_scene(spec[2]), spec[3])
+if key.startswith("ch"):  # scene (b)'s 2048 Gaussians with another channel count, as bench_isa_floors' channel table
+    case = B.Case(B.build_scene(dict(objects=1, object=6, gaussians=2048, channels=int(key[2:]), views=[4])), "RGB")
+else:
+    spec = next(s for s in B.SCENES if s[0] == key)
+    case = B.Case(B.build_scene(spec[2]), spec[3])
 fn = getattr(case, "gs_" + passname)
 for _ in range(5):
     fn()
@@ -67,7 +70,8 @@ def main(argv=None) -> int:
     ap.add_argument("--calls", type=int, default=200, help="timed calls per process (the 20k and GEAL scenes take fewer)")
     ap.add_argument("--isa", default=None, help="force this ISA path in every process (default: the CPU's best)")
     ap.add_argument("--cases", nargs="+", default=["b:fwd", "b:fwdbwd", "b20k:fwd", "b20k:fwdbwd"],
-                    help="scene:pass pairs; scenes from bench_isa_floors.SCENES, passes fwd / fwdbwd")
+                    help="scene:pass pairs; scenes from bench_isa_floors.SCENES, or chD for scene (b)'s Gaussians "
+                         "with D channels (ch17: GEAL's training render); passes fwd / fwdbwd")
     args = ap.parse_args(argv)
     if len(args.checkouts) < 2:
         ap.error("give at least two checkouts")

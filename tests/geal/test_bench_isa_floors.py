@@ -105,12 +105,13 @@ def test_compare_builds_times_each_checkout_in_its_own_process(capsys):
     """benchmarks/compare_builds.py: every checkout is timed with its own geal_splat (the script
     refuses a process that imported another one), and the table gives each one's ratio to the first."""
     compare = load_script("benchmarks/compare_builds.py")
-    assert compare.main([REPO, REPO, "--rounds", "1", "--calls", "3", "--cases", "b:fwd"]) == 0
+    assert compare.main([REPO, REPO, "--rounds", "1", "--calls", "3", "--cases", "b:fwd", "ch5:fwdbwd"]) == 0
     out = capsys.readouterr().out
     assert "CPU:" in out
-    row = next(line for line in out.splitlines() if line.startswith("| b:fwd |"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert len(cells) == 3 and cells[1].endswith(" ms") and cells[2].endswith("×)")
+    for case in ("b:fwd", "ch5:fwdbwd"):  # a floors scene, and (b)'s Gaussians with 5 channels
+        row = next(line for line in out.splitlines() if line.startswith(f"| {case} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert len(cells) == 3 and cells[1].endswith(" ms") and cells[2].endswith("×)")
 
 
 def test_time_raster_ops_times_each_checkout_and_refuses_another_geal_splat(capsys, tmp_path):
