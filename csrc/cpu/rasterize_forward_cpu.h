@@ -58,7 +58,7 @@ struct RowAccumulator {
   int64_t D = kD;     // the channel count (only read when kD == 0)
   template <typename V>
   void row(int64_t ly, int64_t x, V w) const {
-    using L = Lanes<T, kBlendLanes<T, TS>>;
+    using L = Lanes<T, int(sizeof(V) / sizeof(T))>;  // the blend's lanes for this box
     T* base = acc + ly * TS + x;
     const int64_t nd = kD > 0 ? kD : D;
     for (int64_t d = 0; d < nd; ++d) L::store(base + d * TS * TS, L::load(base + d * TS * TS) + w * c[d]);

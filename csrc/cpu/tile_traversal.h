@@ -2,9 +2,9 @@
 // backward's replay sees the forward's transmittances bit for bit.
 //
 // Gaussians are visited front to back; each is evaluated on the rows of its pixel box in SIMD lane
-// vectors of one register (16 / 8 / 4 floats with AVX-512 / AVX2 / SSE2; a compile-time width, so
-// a row segment is a few vector instructions: sigma, exp, alpha, the skip and stop tests and the transmittance update are
-// branch-free). The pixels it blends are compacted into a hit list, which the caller consumes
+// vectors of one register (16 / 8 / 4 floats with AVX-512 / AVX2 / SSE2, and 8 with AVX-512 for boxes
+// under 8 columns; a compile-time width, so a row segment is a few vector instructions: sigma, exp,
+// alpha, the skip and stop tests and the transmittance update are branch-free). The pixels it blends are compacted into a hit list, which the caller consumes
 // (forward: weights times channels; backward: a log to walk back to front).
 #pragma once
 
@@ -93,9 +93,9 @@ struct NoRowSink {
 // fits); lanes outside the box are masked. Hits come grouped by lane vector, then by row (each pixel
 // at most once). Kept out of line, one body for every row sink, so that forward and backward run
 // the same transmittance arithmetic (ctest checks the bits).
-template <typename T, int TS, typename RowSink = NoRowSink>
-GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
-                                           const HitArrays<T>& hits, const RowSink& row_sink = RowSink{}) {
+template <typename T, int TS, int W, typename RowSink>
+GEAL_SPLAT_NOINLINE int64_t blend_gaussian_lanes(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
+                                                 const HitArrays<T>& hits, const RowSink& row_sink) {
 #if GEAL_SPLAT_ISA_LEVEL == 1
   // SSE2: the hit buffer's pointers, the sink and its flag as local copies, which the row loop keeps
   // in registers (read through the parameters they were reloaded from the stack on every row: 23 ->
@@ -109,7 +109,6 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
   const RowSink& rows = row_sink;
   const bool& compact = rows.compact;
 #endif
-  constexpr int W = kBlendLanes<T, TS>;
   using L = Lanes<T, W>;
   using V = typename L::V;
   using M = typename L::M;
@@ -183,6 +182,31 @@ GEAL_SPLAT_NOINLINE int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px
   }
   s.live -= stopped;
   return nh;
+}
+
+// Lanes of the blend for a box narrower than this many columns: half a register with AVX-512
+// (float), the full register elsewhere. Measured on the AMD EPYC of family 26 (Zen 5; scene (b) and
+// 20,000 Gaussians, benchmarks/compare_builds.py): at 20,000 Gaussians on 112^2 most boxes are 3 to 6
+// pixels wide, and one 16-lane row over them cost about twice an 8-lane row, so the AVX-512 blend ran
+// slower than the AVX2 one (forward 2.6 ms against 2.0). 8 lanes for boxes under 8 columns: forward
+// 2.59 -> 1.82 ms there, (b) 0.43 -> 0.37 ms. 8 lanes for every box lost on wide ones ((b) 0.42 ms,
+// two vectors per row), and a further 4-lane width for boxes under 4 columns gained nothing, on
+// AVX-512 or (8 -> 4) on AVX2.
+template <typename T, int TS>
+constexpr int kNarrowBlendLanes = (GEAL_SPLAT_ISA_LEVEL == 3 && sizeof(T) == 4 && kBlendLanes<T, TS> == 16) ? 8
+                                                                                                        : kBlendLanes<T, TS>;
+
+// Blends Gaussian k of the tile list into the tile state (see blend_gaussian_lanes), in the lane
+// width its box needs. Both widths compute every pixel with the same operations and produce the same
+// hits in the same order, so the forward and the backward's replay agree bit for bit whichever runs.
+template <typename T, int TS, typename RowSink = NoRowSink>
+inline int64_t blend_gaussian(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
+                              const HitArrays<T>& hits, const RowSink& row_sink = RowSink{}) {
+  constexpr int W = kBlendLanes<T, TS>, WN = kNarrowBlendLanes<T, TS>;
+  if constexpr (WN < W) {
+    if (g.bx1[k] - g.bx0[k] < WN) return blend_gaussian_lanes<T, TS, WN>(g, k, px0, py0, s, hits, row_sink);
+  }
+  return blend_gaussian_lanes<T, TS, W>(g, k, px0, py0, s, hits, row_sink);
 }
 
 // The tile's pixel (p = ly * TS + lx) as an offset into the [I, H, W] image grid.
