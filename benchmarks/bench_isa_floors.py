@@ -51,11 +51,11 @@ SCENES = [
 ]
 # The D <= 4 path against wider channel counts: the same 2048 Gaussians of (b), only the channels differ.
 # 5 channels take the forward's rows with a run-time count on every path (kRowModeMaxChannels in
-# csrc/cpu/rasterize_forward_cpu.h: 14, 24 or 16 by path), 17 (GEAL's training render) rows on avx2 and
-# the hit list on baseline and avx512, 64 the hit list.
+# csrc/cpu/rasterize_forward_cpu.h: 14, 24 or 31 by path), 17 (GEAL's training render) rows on avx2 and
+# avx512 and the hit list on baseline, 64 the hit list.
 CHANNEL_SCENES = [(d, dict(objects=1, object=6, gaussians=2048, channels=d, views=[4])) for d in (3, 4, 5, 17, 64)]
 # The forward kernel of each count, per path: kRowModeMaxChannels of csrc/cpu/rasterize_forward_cpu.h.
-ROW_MODE_MAX_CHANNELS = {"baseline": 14, "avx2": 24, "avx512": 16}
+ROW_MODE_MAX_CHANNELS = {"baseline": 14, "avx2": 24, "avx512": 31}
 
 
 def forward_kernel(channels: int, path: str) -> str:

@@ -41,9 +41,11 @@ inline void topk_insert(T* kw, int32_t* kid, int32_t& count, int64_t K, T w, int
 // (5 to 15 channels, all tail, ran about 1.6x slower than 4 on the hit list), hits for many, and the
 // crossing moves with the lanes of a row. Measured on the AMD EPYC (scene (b) with D channels, old
 // and new builds alternating): AVX2 rows were faster up to D = 24 (D = 17: 1.66 -> 1.37 ms) and
-// slower at 32 (planar rows of 33 KB, past the L1 cache); SSE2 rows won at D = 13 and lost at 16. AVX-512
-// was not measured (no such CPU at hand): 16, the range where its hit list is all scalar tail.
-constexpr int64_t kRowModeMaxChannels = GEAL_SPLAT_ISA_LEVEL == 3 ? 16 : GEAL_SPLAT_ISA_LEVEL == 2 ? 24 : 14;
+// slower at 32 (planar rows of 33 KB, past the L1 cache); SSE2 rows won at D = 13 and lost at 16.
+// AVX-512, on the AMD EPYC of family 26 (Zen 5, 48 KB L1): rows faster from 17 to 31 channels (D = 17:
+// 0.73 -> 0.61 ms, 20: 0.80 -> 0.64, 31: 0.94 -> 0.80), slower at 32 (0.68 -> 0.80), where the hit
+// list has two whole vectors and no tail.
+constexpr int64_t kRowModeMaxChannels = GEAL_SPLAT_ISA_LEVEL == 3 ? 31 : GEAL_SPLAT_ISA_LEVEL == 2 ? 24 : 14;
 
 // Without top-K and with few channels, the weighted channels of a row's lanes go straight into a
 // planar tile accumulator ([D + depth, TS * TS]), a few vector FMAs per row, instead of one update

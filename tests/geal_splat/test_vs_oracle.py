@@ -135,10 +135,10 @@ def check_projection_meta(kernel, ref, rtol=1e-9, atol=1e-9):
 # ------------------------------------------------------------------------------------ channels
 
 
-# 1-4: compile-time row mode; 5 up to kRowModeMaxChannels (14 on SSE2, 24 on AVX2, 16 on AVX-512):
+# 1-4: compile-time row mode; 5 up to kRowModeMaxChannels (14 on SSE2, 24 on AVX2, 31 on AVX-512):
 # row mode with a run-time count; past it the hit-list path (whole vectors and a tail). The counts
 # around each limit run on whichever path the CPU picks.
-@pytest.mark.parametrize("d", [1, 3, 4, 5, 8, 14, 15, 16, 17, 24, 25, 64, 129, 512])
+@pytest.mark.parametrize("d", [1, 3, 4, 5, 8, 14, 15, 16, 17, 24, 25, 31, 32, 64, 129, 512])
 def test_channels(d):
     big = d >= 64
     scene = make_scene(d=d, n=10 if big else 24, width=12 if big else 20, height=10 if big else 16, seed=d)
@@ -147,7 +147,7 @@ def test_channels(d):
     check_projection_meta(kernel, ref)
 
 
-@pytest.mark.parametrize("d", [6, 16])
+@pytest.mark.parametrize("d", [6, 16, 31])
 @pytest.mark.parametrize("render_mode", ["RGB", "RGB+ED"])
 def test_run_time_row_mode_with_backgrounds(d, render_mode):
     # The row-mode write-out adds T * background per channel for a run-time channel count.
