@@ -187,6 +187,15 @@ def medians(rounds: dict) -> dict:
     return {k: statistics.median(v) for k, v in rounds.items()}
 
 
+def floor_holds(ratio: float, per_round: dict | None, floor: float | None) -> bool | None:
+    """Whether a speed-up floor holds: both the ratio of the medians and the median of the rounds' own
+    ratios reach it (None without a floor). A drift of the host's speed during a run can lift either
+    figure alone: on the Zen 5 EPYC the GEAL batch once read 4.2x by medians and 3.74x per round."""
+    if floor is None:
+        return None
+    return ratio >= floor and (per_round is None or per_round["median"] >= floor)
+
+
 def round_ratios(rounds: dict, path: str, p: str) -> dict:
     """The speed-up of each round (the scalar baseline's time over the path's, both of that round) and
     their median with a 95% bootstrap interval over the rounds.
@@ -331,9 +340,10 @@ def run(args) -> dict:
         for p in passes:
             for path in paths:
                 ratio = t[("scalar", p)] / t[(path, p)]
+                per_round = round_ratios(raw, path, p)
+                holds = floor_holds(ratio, per_round, floors.get(p))
                 rows.append({"pass": p, "path": path, "geal_splat_s": t[(path, p)], "scalar_s": t[("scalar", p)],
-                             "speedup": ratio, "round_speedup": round_ratios(raw, path, p), "floor": floors.get(p),
-                             "holds": None if p not in floors else ratio >= floors[p]})
+                             "speedup": ratio, "round_speedup": per_round, "floor": floors.get(p), "holds": holds})
         doc["scenes"].append({"key": key, "label": label, "mode": mode, "max_render_diff": diff, "rows": rows})
         print(f"{label}: render diff vs baseline {diff:.2e}", flush=True)
         case.base.free()
@@ -359,9 +369,10 @@ def markdown(doc: dict) -> str:
            f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end.", "",
            f"Baseline: {doc['baseline']}.", "",
            f"Allocator (both sides, one process): {doc.get('allocator', ALLOCATORS['default'])}.", "",
-           "*speed-up*: the baseline's median over the path's median (the verdict). *per round*: the median of "
+           "*speed-up*: the baseline's median over the path's median. *per round*: the median of "
            "each round's own ratio, with its 95% bootstrap interval over the rounds; a round's two times are "
-           "milliseconds apart, so it is the figure a drift of the machine's speed between minutes moves least.", "",
+           "milliseconds apart, so it is the figure a drift of the machine's speed between minutes moves least. "
+           "*holds*: both figures reach the floor.", "",
            "| scene | pass | path | geal_splat | scalar baseline | speed-up | per round (95% CI) | floor | holds |",
            "|---|---|---|---|---|---|---|---|---|"]
     for s in doc["scenes"]:

@@ -101,6 +101,17 @@ def test_round_ratios_pair_each_round():
     assert r["median"] == 3.0 and 2.0 <= r["low"] <= r["median"] <= r["high"] <= 3.0
 
 
+def test_floor_holds_only_when_both_figures_reach_it():
+    """The verdict needs the ratio of the medians and the per-round median at the floor: a drift of the
+    machine during a run can lift one of them alone."""
+    bench = load_script("benchmarks/bench_isa_floors.py")
+    assert bench.floor_holds(4.2, {"median": 3.74}, 4.0) is False
+    assert bench.floor_holds(3.9, {"median": 4.1}, 4.0) is False
+    assert bench.floor_holds(4.1, {"median": 4.0}, 4.0) is True
+    assert bench.floor_holds(4.1, None, 4.0) is True
+    assert bench.floor_holds(1.0, {"median": 1.0}, None) is None
+
+
 def test_compare_builds_times_each_checkout_in_its_own_process(capsys):
     """benchmarks/compare_builds.py: every checkout is timed with its own geal_splat (the script
     refuses a process that imported another one), and the table gives each one's ratio to the first."""
