@@ -13,7 +13,8 @@ compositing; forward under no_grad, or forward + ``autograd.grad`` of (render, a
 random cotangents to every input). The baseline's render is checked against geal_splat's first.
 
 Also measured: the D <= 4 path (rows, compile-time channel count) against the wider counts on the
-same Gaussians: 5 channels (rows with a run-time count on every path) and 64 (the hit list); and scene (b) on 2 threads while a busy-loop process pinned to the
+same Gaussians: 5 channels (rows with a run-time count on every path), 17 (rows or the hit list by
+path) and 64 (the hit list); and scene (b) on 2 threads while a busy-loop process pinned to the
 last core keeps it busy, against 1 thread without it (wall time, every path, median of
 --contention-repeats interleaved rounds): the whole call, the ops after projection (binning,
 compositing forward and backward) and the projection forward alone. The floor: at most 1.5x.
@@ -53,7 +54,12 @@ SCENES = [
 # 5 channels take the forward's rows with a run-time count on every path (kRowModeMaxChannels in
 # csrc/cpu/rasterize_forward_cpu.h: 14, 24 or 31 by path), 17 (GEAL's training render) rows on avx2 and
 # avx512 and the hit list on baseline, 64 the hit list.
-CHANNEL_SCENES = [(d, dict(objects=1, object=6, gaussians=2048, channels=d, views=[4])) for d in (3, 4, 5, 17, 64)]
+def channel_scene(channels: int) -> dict:
+    """Scene (b)'s 2048 Gaussians with `channels` channels (the channel table's, and compare_builds' chD)."""
+    return dict(objects=1, object=6, gaussians=2048, channels=channels, views=[4])
+
+
+CHANNEL_SCENES = [(d, channel_scene(d)) for d in (3, 4, 5, 17, 64)]
 # The forward kernel of each count, per path: kRowModeMaxChannels of csrc/cpu/rasterize_forward_cpu.h.
 ROW_MODE_MAX_CHANNELS = {"baseline": 14, "avx2": 24, "avx512": 31}
 

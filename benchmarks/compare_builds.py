@@ -33,7 +33,7 @@ if os.environ.get("ISA"):
     geal_splat.set_isa(os.environ["ISA"])
 key, passname, calls = sys.argv[1], sys.argv[2], int(sys.argv[3])
 if key.startswith("ch"):  # scene (b)'s 2048 Gaussians with another channel count, as bench_isa_floors' channel table
-    case = B.Case(B.build_scene(dict(objects=1, object=6, gaussians=2048, channels=int(key[2:]), views=[4])), "RGB")
+    case = B.Case(B.build_scene(B.channel_scene(int(key[2:]))), "RGB")
 else:
     spec = next(s for s in B.SCENES if s[0] == key)
     case = B.Case(B.build_scene(spec[2]), spec[3])

@@ -4,8 +4,9 @@
 // Gaussians are visited front to back; each is evaluated on the rows of its pixel box in SIMD lane
 // vectors of one register (16 / 8 / 4 floats with AVX-512 / AVX2 / SSE2, and 8 with AVX-512 for boxes
 // under 8 columns; a compile-time width, so a row segment is a few vector instructions: sigma, exp,
-// alpha, the skip and stop tests and the transmittance update are branch-free). The pixels it blends are compacted into a hit list, which the caller consumes
-// (forward: weights times channels; backward: a log to walk back to front).
+// alpha, the skip and stop tests and the transmittance update are branch-free). The pixels it blends
+// are compacted into a hit list, which the caller consumes (forward: weights times channels;
+// backward: a log to walk back to front).
 #pragma once
 
 #include <algorithm>
@@ -91,8 +92,8 @@ struct NoRowSink {
 // (px0, py0) is the centre of the tile's first pixel. A row of the Gaussian's box is evaluated in
 // W-lane vectors covering the box's columns (aligned ones, or one at the box's left edge when it
 // fits); lanes outside the box are masked. Hits come grouped by lane vector, then by row (each pixel
-// at most once). Kept out of line, one body for every row sink, so that forward and backward run
-// the same transmittance arithmetic (ctest checks the bits).
+// at most once). Kept out of line, one body per lane width and row sink, so that forward and
+// backward run the same transmittance arithmetic (ctest checks the bits).
 template <typename T, int TS, int W, typename RowSink>
 GEAL_SPLAT_NOINLINE int64_t blend_gaussian_lanes(const TileList<T>& g, int64_t k, T px0, T py0, TileState<T, TS>& s,
                                                  const HitArrays<T>& hits, const RowSink& row_sink) {
