@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from geal.models.linear import linear
 from geal.models.losses import consistency_loss
 
 COVERAGE_THRESHOLD = 0.5
@@ -41,7 +42,7 @@ class PointProjection(nn.Module):
         # statistics, over B*N rows): no [B, C, N] transposed copies forward or backward.
         conv1, norm1, relu, conv2, norm2 = self.net
         rows = features.reshape(-1, features.shape[-1])
-        rows = norm2(F.linear(relu(norm1(F.linear(rows, conv1.weight[:, :, 0]))), conv2.weight[:, :, 0]))
+        rows = norm2(linear(relu(norm1(linear(rows, conv1.weight[:, :, 0]))), conv2.weight[:, :, 0]))
         return rows.reshape(*features.shape[:-1], rows.shape[-1])
 
 

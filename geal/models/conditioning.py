@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
+from geal.models.linear import Linear
+
 
 class SentenceEmbedding(nn.Module):
     """Mean of the valid token features (the sentence-transformer pooling), projected to ``out_dim``
@@ -29,7 +31,7 @@ class SentenceEmbedding(nn.Module):
 
     def __init__(self, in_dim: int, out_dim: int):
         super().__init__()
-        self.proj = nn.Linear(in_dim, out_dim)
+        self.proj = Linear(in_dim, out_dim)
         self.norm = nn.LayerNorm(out_dim)
 
     def forward(self, hidden: Tensor, mask: Tensor) -> Tensor:
@@ -59,7 +61,7 @@ class FiLM(nn.Module):
 
     def __init__(self, dim: int):
         super().__init__()
-        self.to_scale_shift = nn.Linear(dim, 2 * dim)
+        self.to_scale_shift = Linear(dim, 2 * dim)
         nn.init.zeros_(self.to_scale_shift.weight)
         nn.init.zeros_(self.to_scale_shift.bias)
         self.norm = nn.LayerNorm(dim)

@@ -7,6 +7,10 @@ from typing import Optional
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
+
+from geal.models.attention import multi_head_attention
+from geal.models.linear import Linear, linear
 
 
 def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Tensor) -> Tensor:
@@ -37,7 +41,7 @@ def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Ten
     dh = D // H
     w_q, w_k, w_v = attention.in_proj_weight.chunk(3)
     b_q, _, b_v = attention.in_proj_bias.chunk(3)
-    q = F.linear(queries, w_q, b_q).reshape(B, T, H, dh) * dh ** -0.5
+    q = linear(queries, w_q, b_q).reshape(B, T, H, dh) * dh ** -0.5
     q_mem = torch.einsum("bthe,hed->bhtd", q, w_k.reshape(H, dh, D))  # queries in memory space
     # memory @ q^T rather than q @ memory^T: the gradient for memory then comes out [B, N, D] like
     # memory's others (a transposed one made autograd's sum of them a strided copy of 8 x 2048 x 512);
@@ -49,21 +53,76 @@ def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Ten
     pooled = (weights @ memory).reshape(B, H, T, D)  # attention-weighted memory per head
     values = torch.einsum("bhtd,hed->bthe", pooled, w_v.reshape(H, dh, D))
     values = values + b_v.reshape(H, dh) * weights.sum(-1).reshape(B, H, T).transpose(1, 2)[..., None]
-    return attention.out_proj(values.reshape(B, T, D))
+    return linear(values.reshape(B, T, D), attention.out_proj.weight, attention.out_proj.bias)
+
+
+class _KernelScores(torch.autograd.Function):
+    """scores[b, m] = visual[b, m] . kernel[b], with a backward that reads visual once.
+
+    Autograd's rule for ``bmm(visual, kernel[:, :, None])`` computes the kernel's gradient as
+    ``visual^T @ grad``, a transposed matrix-vector product that MKL ran at ~1 GFLOP/s (13 ms for
+    8 x 2048 x 512 on 2 cores); ``grad^T @ visual`` in row-vector form takes 0.6 ms. The visual
+    gradient is the outer product grad kernel^T, written once.
+    """
+
+    @staticmethod
+    def forward(ctx, visual: Tensor, kernel: Tensor) -> Tensor:
+        ctx.save_for_backward(visual, kernel)
+        return torch.bmm(visual, kernel[:, :, None])[..., 0]
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: Tensor):
+        visual, kernel = ctx.saved_tensors
+        grad_visual = grad_kernel = None
+        if ctx.needs_input_grad[0]:
+            grad_visual = grad[:, :, None] * kernel[:, None, :]
+        if ctx.needs_input_grad[1]:
+            grad_kernel = torch.bmm(grad[:, None, :].to(visual.dtype), visual)[:, 0]
+        return grad_visual, grad_kernel
+
+
+def kernel_scores(visual: Tensor, kernel: Tensor) -> Tensor:
+    """Each sample's visual features dotted with its kernel.
+
+    Args:
+        visual: Tensor  # [B, M, D]
+        kernel: Tensor  # [B, D]
+
+    Returns:
+        Tensor  # [B, M], equal to ``torch.bmm(visual, kernel[:, :, None])[..., 0]``.
+    """
+    if visual.dim() != 3 or kernel.shape != (visual.shape[0], visual.shape[2]):
+        raise ValueError(f"kernel_scores needs visual [B, M, D] and kernel [B, D], got {tuple(visual.shape)} "
+                         f"and {tuple(kernel.shape)}")
+    return _KernelScores.apply(visual, kernel)
 
 
 class KernelDecoderLayer(nn.TransformerDecoderLayer):
     """nn.TransformerDecoderLayer (same parameters and state-dict keys) whose cross-attention over
     the memory runs as `attend_memory`: the decoder's queries are the ~40 text tokens, its memory
-    the 2048 points of a cloud, where projecting the memory dominated a training step."""
+    the 2048 points of a cloud, where projecting the memory dominated a training step. Every
+    projection goes through geal.models.linear (the self-attention and the other cross-attention
+    through geal.models.attention)."""
+
+    def _sa_block(self, x: Tensor, attn_mask, key_padding_mask, is_causal: bool = False) -> Tensor:
+        if attn_mask is not None or is_causal:
+            return super()._sa_block(x, attn_mask, key_padding_mask, is_causal)
+        return self.dropout1(multi_head_attention(self.self_attn, x, x, x, key_padding_mask))
+
+    def _ff_block(self, x: Tensor) -> Tensor:
+        hidden = self.dropout(self.activation(linear(x, self.linear1.weight, self.linear1.bias)))
+        return self.dropout3(linear(hidden, self.linear2.weight, self.linear2.bias))
 
     def _mha_block(self, x: Tensor, mem: Tensor, attn_mask, key_padding_mask, is_causal: bool = False) -> Tensor:
         # attend_memory costs 2 H T N D + 2 T D^2 against 2 N D^2 + 2 T N D: it wins while the
         # H*T query rows are fewer than D (the 3D decoder at the paper's width; not a narrow one
         # decoding 40 tokens, nor the 2D decoder's 49-token grids).
         cheaper = self.multihead_attn.num_heads * x.shape[1] < x.shape[2] and mem.shape[1] > x.shape[1]
-        if attn_mask is not None or key_padding_mask is not None or is_causal or not cheaper:
+        if attn_mask is not None or is_causal:
             return super()._mha_block(x, mem, attn_mask, key_padding_mask, is_causal)
+        if key_padding_mask is not None or not cheaper:
+            return self.dropout2(multi_head_attention(self.multihead_attn, x, mem, mem, key_padding_mask))
         return self.dropout2(attend_memory(self.multihead_attn, x, mem))
 
 
@@ -88,7 +147,7 @@ class DynamicKernelDecoder(nn.Module):
         # (a randomly initialised, unnormalised one saturated the sigmoid within a few dozen steps).
         self.sentence_kernel = self.kernel_norm = None
         if sentence_kernel:
-            self.sentence_kernel = nn.Linear(dim, dim)
+            self.sentence_kernel = Linear(dim, dim)
             nn.init.zeros_(self.sentence_kernel.weight)
             nn.init.zeros_(self.sentence_kernel.bias)
             self.kernel_norm = nn.LayerNorm(dim)
@@ -118,6 +177,6 @@ class DynamicKernelDecoder(nn.Module):
             if sentence is None:
                 raise ValueError("this decoder has a sentence kernel: pass sentence [B, D]")
             kernel = self.kernel_norm(kernel + self.sentence_kernel(sentence))
-        # visual @ kernel, not kernel @ visual^T (what einsum picks): the gradient for visual then has
-        # visual's [B, M, D] layout and adds to its other gradients without a strided copy
-        return torch.bmm(visual, kernel[:, :, None])[..., 0] * self.scale
+        # visual @ kernel (the gradient for visual comes out in visual's [B, M, D] layout and adds to
+        # its other gradients without a strided copy), with kernel_scores' cheaper backward
+        return kernel_scores(visual, kernel) * self.scale

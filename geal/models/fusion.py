@@ -8,6 +8,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from geal.models.attention import multi_head_attention
+from geal.models.linear import Linear
+
 
 class GranularityGate(nn.Module):
     """Soft weights over m feature levels: W = softmax(GAP(concat levels) W_g + sigma * eps).
@@ -20,8 +23,8 @@ class GranularityGate(nn.Module):
         super().__init__()
         self.num_levels = num_levels
         self.min_noise = min_noise
-        self.gate = nn.Linear(dim * num_levels, num_levels)
-        self.noise = nn.Linear(dim * num_levels, num_levels)
+        self.gate = Linear(dim * num_levels, num_levels)
+        self.noise = Linear(dim * num_levels, num_levels)
         for layer in (self.gate, self.noise):
             nn.init.zeros_(layer.weight)
             nn.init.zeros_(layer.bias)
@@ -79,11 +82,11 @@ class TokenChannelMixer(nn.Module):
     def __init__(self, num_tokens: int, dim: int, token_hidden: int, channel_hidden: int, dropout: float):
         super().__init__()
         self.norm1 = nn.LayerNorm(dim)
-        self.token_mlp = nn.Sequential(nn.Linear(num_tokens, token_hidden), nn.GELU(), nn.Dropout(dropout),
-                                       nn.Linear(token_hidden, num_tokens))
+        self.token_mlp = nn.Sequential(Linear(num_tokens, token_hidden), nn.GELU(), nn.Dropout(dropout),
+                                       Linear(token_hidden, num_tokens))
         self.norm2 = nn.LayerNorm(dim)
-        self.channel_mlp = nn.Sequential(nn.Linear(dim, channel_hidden), nn.GELU(), nn.Dropout(dropout),
-                                         nn.Linear(channel_hidden, dim))
+        self.channel_mlp = nn.Sequential(Linear(dim, channel_hidden), nn.GELU(), nn.Dropout(dropout),
+                                         Linear(channel_hidden, dim))
 
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
         """x [B, T, D], mask [B, T] bool -> [B, T, D]."""
@@ -111,7 +114,7 @@ class TextVisualAlignment(nn.Module):
         self.mixer = TokenChannelMixer(num_tokens, dim, token_hidden, channel_hidden, dropout)
         self.visual_to_text = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
         self.norm_visual = nn.LayerNorm(dim)
-        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(ffn_dim, dim))
+        self.ffn = nn.Sequential(Linear(dim, ffn_dim), nn.GELU(), nn.Dropout(dropout), Linear(ffn_dim, dim))
         self.norm_ffn = nn.LayerNorm(dim)
         self.dropout = nn.Dropout(dropout)
 
@@ -125,9 +128,9 @@ class TextVisualAlignment(nn.Module):
         Returns:
             Tensor  # [B, M, D] text-aligned visual features.
         """
-        attended, _ = self.text_to_visual(text, visual, visual, need_weights=False)
+        attended = multi_head_attention(self.text_to_visual, text, visual, visual)
         t = self.norm_text(text + self.dropout(attended)) * text_mask.unsqueeze(-1).to(text.dtype)
         t = self.mixer(t, text_mask)
-        back, _ = self.visual_to_text(visual, t, t, key_padding_mask=~text_mask, need_weights=False)
+        back = multi_head_attention(self.visual_to_text, visual, t, t, key_padding_mask=~text_mask)
         v = self.norm_visual(visual + self.dropout(back))
         return self.norm_ffn(v + self.dropout(self.ffn(v)))

@@ -22,6 +22,7 @@ from geal.models.conditioning import FiLM, SentenceEmbedding
 from geal.models.config import GEALConfig
 from geal.models.decoder import DynamicKernelDecoder
 from geal.models.fusion import GAFM, TextVisualAlignment
+from geal.models.linear import Linear
 from geal.models.distinct_clouds import DistinctClouds
 from geal.models.point_ops import (interpolation_column_weights, multi_level_interpolate,
                                    three_nn_weights)
@@ -70,11 +71,11 @@ class GEAL(nn.Module):
         # 3D branch.
         self.pointnet = PointNet2MSG(c)
         self.text_proj3d = TextProjection(H, D)
-        self.level_proj3d = nn.ModuleList(nn.Sequential(nn.Linear(ch, D), nn.LayerNorm(D))
+        self.level_proj3d = nn.ModuleList(nn.Sequential(Linear(ch, D), nn.LayerNorm(D))
                                           for ch in self.pointnet.level_dims)
         self.align3d = nn.ModuleList(alignment() for _ in self.pointnet.level_dims)
         self.gafm3d = GAFM(D, c.gafm_levels, c.gafm_min_noise) if c.use_gafm else None
-        self.point_proj3d = nn.Linear(self.pointnet.out_dim, D)
+        self.point_proj3d = Linear(self.pointnet.out_dim, D)
         self.norm3d = nn.LayerNorm(D)
         self.sentence3d, self.film3d = sentence()
         self.decoder3d = decoder()

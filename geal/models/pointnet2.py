@@ -12,6 +12,7 @@ import torch
 from torch import Tensor, nn
 
 from geal.models.config import GEALConfig
+from geal.models.linear import Linear, linear
 from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points,
                                    three_nn_interpolate)
 
@@ -23,7 +24,7 @@ class SharedMLP(nn.Module):
         super().__init__()
         layers: list[nn.Module] = []
         for width in widths:
-            layers += [nn.Linear(in_dim, width, bias=False), nn.BatchNorm1d(width), nn.ReLU(inplace=True)]
+            layers += [Linear(in_dim, width, bias=False), nn.BatchNorm1d(width), nn.ReLU(inplace=True)]
             in_dim = width
         self.layers = nn.Sequential(*layers)
         self.out_dim = in_dim
@@ -65,11 +66,11 @@ class SetAbstractionMSG(nn.Module):
             # The first layer is linear in [x_j - c, f_j], so it is applied once per point and
             # once per centroid, then gathered: W [x_j - c, f_j] = (Wx x_j + Wf f_j) - Wx c.
             # Same result as grouping first, at a fraction of the cost (N rows, not S*K rows).
-            first: nn.Linear = mlp.layers[0]
+            first: Linear = mlp.layers[0]
             w_xyz, w_feat = first.weight[:, :3], first.weight[:, 3:]
             per_point = xyz @ w_xyz.t()
             if features is not None:
-                per_point = per_point + features @ w_feat.t()
+                per_point = per_point + linear(features, w_feat)
             grouped = gather_points(per_point, idx) - (new_xyz @ w_xyz.t()).unsqueeze(2)
             pooled.append(mlp.forward_after_first(grouped).amax(dim=2))
         return new_xyz, torch.cat(pooled, dim=-1)
@@ -85,10 +86,16 @@ class FeaturePropagation(nn.Module):
 
     def forward(self, xyz_fine: Tensor, xyz_coarse: Tensor, feat_fine: Tensor | None,
                 feat_coarse: Tensor) -> Tensor:
-        up = three_nn_interpolate(xyz_fine, xyz_coarse, feat_coarse)
+        # The first layer is linear in [interp(f_coarse), f_fine], and the interpolation is a
+        # weighted sum of coarse rows: W_c interp(f_coarse) = interp(W_c f_coarse). So the coarse
+        # part is projected at the S coarse points and interpolated afterwards (S rows, not N; the
+        # [N, C_coarse + C_fine] concatenation is never built). Same result up to float rounding.
+        first = self.mlp.layers[0]
+        C = feat_coarse.shape[-1]
+        hidden = three_nn_interpolate(xyz_fine, xyz_coarse, linear(feat_coarse, first.weight[:, :C]))
         if feat_fine is not None:
-            up = torch.cat([up, feat_fine], dim=-1)
-        return self.mlp(up)
+            hidden = hidden + linear(feat_fine, first.weight[:, C:])
+        return self.mlp.forward_after_first(hidden)
 
 
 class PointNet2MSG(nn.Module):

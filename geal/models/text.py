@@ -13,6 +13,8 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
+from geal.models.linear import Linear
+
 
 def resolve_text_encoder_path(name: str) -> str:
     """Map a GEALConfig.text_encoder value to a local folder.
@@ -168,7 +170,7 @@ class TextProjection(nn.Module):
 
     def __init__(self, in_dim: int, out_dim: int):
         super().__init__()
-        self.proj = nn.Linear(in_dim, out_dim)
+        self.proj = Linear(in_dim, out_dim)
         self.norm = nn.LayerNorm(out_dim)
 
     def forward(self, hidden: Tensor, mask: Tensor) -> Tensor:

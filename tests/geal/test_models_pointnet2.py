@@ -3,8 +3,8 @@ import pytest
 import torch
 
 from geal.models.config import GEALConfig
-from geal.models.point_ops import ball_query, gather_points
-from geal.models.pointnet2 import PointNet2MSG, SetAbstractionMSG
+from geal.models.point_ops import ball_query, gather_points, three_nn_interpolate
+from geal.models.pointnet2 import FeaturePropagation, PointNet2MSG, SetAbstractionMSG
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -43,6 +43,27 @@ def test_first_layer_trick_equals_grouping_first():
     grouped = torch.cat([gather_points(xyz, idx) - new_xyz.unsqueeze(2), gather_points(feats, idx)], -1)
     expect = sa.mlps[0](grouped).amax(dim=2)
     assert torch.allclose(out, expect, atol=1e-5)
+
+
+def test_feature_propagation_projects_before_interpolating_as_if_after():
+    # FP's first layer runs at the coarse points, then interpolates: the same as interpolating the
+    # coarse features, concatenating the skip features and applying the MLP (values and gradients).
+    torch.manual_seed(0)
+    fp = FeaturePropagation(6 + 4, (12, 8)).train()
+    g = torch.Generator().manual_seed(1)
+    fine, coarse = torch.rand(2, 40, 3, generator=g), torch.rand(2, 9, 3, generator=g)
+    skip = torch.randn(2, 40, 4, generator=g, requires_grad=True)
+    coarse_feats = torch.randn(2, 9, 6, generator=g, requires_grad=True)
+    got = fp(fine, coarse, skip, coarse_feats)
+    want = fp.mlp(torch.cat([three_nn_interpolate(fine, coarse, coarse_feats), skip], dim=-1))
+    assert torch.allclose(got, want, atol=1e-5)
+    cotangent = torch.randn(want.shape, generator=g)
+    inputs = [skip, coarse_feats] + list(fp.parameters())
+    for a, w in zip(torch.autograd.grad(got, inputs, cotangent), torch.autograd.grad(want, inputs, cotangent)):
+        assert torch.allclose(a, w, atol=1e-5)
+    no_skip = FeaturePropagation(6, (5,)).eval()
+    assert torch.allclose(no_skip(fine, coarse, None, coarse_feats),
+                          no_skip.mlp(three_nn_interpolate(fine, coarse, coarse_feats)), atol=1e-5)
 
 
 def test_too_few_points_is_a_clear_error():
