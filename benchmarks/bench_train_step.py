@@ -14,7 +14,8 @@ machine load hits both alike:
   training code, not of two rasterizer builds.
 
 The 2D backbone's features are computed before the clock starts, as the on-disk feature cache
-gives them to every epoch after the first. The first step's loss of both sides is printed too:
+gives them to every epoch after the first; so are the frozen text encoder's features of the batches'
+questions, which both sides cache per string (``--cold-text`` leaves that cache empty). The first step's loss of both sides is printed too:
 with the same seed and batch they agree up to float rounding, except where a change is meant to
 alter the arithmetic (documented in the output).
 
@@ -88,6 +89,11 @@ def worker(args) -> dict:
     runner = StageRunner(model, 2, stage_cfg, cache=None, target_cache=None, device=torch.device("cpu"))
     with torch.no_grad():
         features = [model.backbone_features(b["points"]) if model.config.use_2d else None for b in batches]
+        if not args.cold_text and not getattr(model.config, "text_finetune", True):
+            # Both sides' frozen text encoders cache each question's features, so every epoch after
+            # the first (and, in this checkout's trainer, every step: StageRunner.prefill_text encodes
+            # an epoch's questions up front) finds them cached. Warm the cache as those steps see it.
+            model.text_encoder.encode_hidden(list(dict.fromkeys(q for b in batches for q in b["question"])))
         # The first batch's loss without dropout: with the same weights and samples it may differ
         # between the sides by float rounding only (dropout's masks depend on the order of RNG draws).
         model.eval()
@@ -121,7 +127,12 @@ def worker(args) -> dict:
     clouds = [len({b["points"][i].numpy().tobytes() for i in range(args.batch_size)}) for b in batches[1:]]
     samples = [[f"{b['shape_id'][i]}/{b['affordance'][i]}/{b['question'][i]}" for i in range(args.batch_size)]
                for b in batches]
-    return {"geal": os.path.dirname(geal.__file__), "step_s": times, "cpu_s": cpu, "losses": losses,
+    try:
+        from geal.models.linear import gemm_backend
+        gemm = gemm_backend()
+    except ImportError:  # older revisions: every matmul on aten (MKL)
+        gemm = "aten"
+    return {"geal": os.path.dirname(geal.__file__), "gemm": gemm, "step_s": times, "cpu_s": cpu, "losses": losses,
             "distinct_clouds": clouds, "samples": samples, "eval_loss": eval_loss, "weights": weights}
 
 
@@ -157,7 +168,8 @@ def run_side(side: str, args, pythonpath: str, config: str) -> dict:
     env = dict(os.environ, PYTHONPATH=pythonpath, OMP_NUM_THREADS=str(args.threads))
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--json-out", out, "--threads", str(args.threads),
            "--steps", str(args.steps), "--batch-size", str(args.batch_size), "--config", config,
-           "--batches", args.batches, "--plan", args.plan] + (["--glibc-defaults"] if args.glibc_defaults else [])
+           "--batches", args.batches, "--plan", args.plan] + (["--glibc-defaults"] if args.glibc_defaults else []) \
+        + (["--cold-text"] if args.cold_text else [])
     try:
         subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         with open(out, encoding="utf-8") as f:
@@ -211,6 +223,9 @@ def main() -> int:
                         help="with --worker: print torch.profiler's operator table of one step")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--plan", help=argparse.SUPPRESS)
+    parser.add_argument("--cold-text", action="store_true",
+                        help="leave the frozen text encoder's per-question cache empty, so each step encodes its "
+                             "questions (a first epoch's steps without the trainer's up-front encoding)")
     parser.add_argument("--glibc-defaults", action="store_true",
                         help="leave glibc's allocator settings as they are (the trainer keeps freed memory, "
                              "geal/allocator.py)")
@@ -257,6 +272,7 @@ def main() -> int:
                          "median_cpu_s": statistics.median([t for r in runs for t in r["cpu_s"]]),
                          "first_losses": runs[0]["losses"][:3], "distinct_clouds": runs[0]["distinct_clouds"],
                          "samples": runs[0]["samples"], "eval_loss": runs[0]["eval_loss"],
+                         "gemm": runs[0].get("gemm", "aten"),
                          "weights_not_loaded": runs[0]["weights"]}
     same_samples = summary["new"].pop("samples") == summary["old"].pop("samples")
     speedup = summary["old"]["median_step_s"] / summary["new"]["median_step_s"]
@@ -273,14 +289,15 @@ def main() -> int:
              f"{summary['new']['distinct_clouds']}), {args.threads} threads, {cpu}, load "
              f"{load[0]:.2f} before / {result['load_after'][0]:.2f} after; {args.repeats} alternating workers per "
              f"side x {args.steps} timed steps on the same samples (this checkout's geal-synth and batch order); "
-             f"2D backbone features precomputed (the feature cache).", "",
+             f"2D backbone features precomputed (the feature cache); the frozen text encoder's cache "
+             + ("empty (--cold-text)." if args.cold_text else "warm with the batches' questions."), "",
              "Both sides start from the same initial weights (the new side's, loaded by name); the first "
              "batch's loss without dropout is the like-for-like check of the arithmetic.", "",
-             "| code | median step s | median CPU s | first batch's loss, eval mode | losses of the first steps (dropout on) |",
-             "|---|---:|---:|---:|---|"]
+             "| code | matmuls | median step s | median CPU s | first batch's loss, eval mode | losses of the first steps (dropout on) |",
+             "|---|---|---:|---:|---:|---|"]
     for side in ("old", "new"):
         s = summary[side]
-        lines.append(f"| {side} | {s['median_step_s']:.3f} | {s['median_cpu_s']:.3f} | {s['eval_loss']:.6f} | "
+        lines.append(f"| {side} | {s['gemm']} | {s['median_step_s']:.3f} | {s['median_cpu_s']:.3f} | {s['eval_loss']:.6f} | "
                      f"{', '.join(f'{v:.5f}' for v in s['first_losses'])} |")
     for side in ("old", "new"):
         missed = summary[side]["weights_not_loaded"]
