@@ -108,5 +108,8 @@ class CAM(nn.Module):
         # Only covered pixels count, so only they are gathered ([P, C]) before any arithmetic.
         # Alpha-normalised splat: the visibility-weighted mean feature of the pixel's points, on the
         # same scale as the 2D features however opaque the pixel is.
-        splat = rendered[covered][:, :-1] / coverage[covered].clamp_min(COVERAGE_THRESHOLD)[:, None]
+        # One gather of features and coverage together: each gather's backward scatters into a
+        # zeroed tensor of the whole render (3 x 12 x 112 x 112 x 17 floats in the quickstart).
+        picked = rendered[covered]  # [P, C + 1]
+        splat = picked[:, :-1] / picked[:, -1:].clamp_min(COVERAGE_THRESHOLD)
         return consistency_loss(splat, target[covered])  # 0 when no pixel is covered

@@ -10,7 +10,7 @@ from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
 from geal.models.attention import multi_head_attention
-from geal.models.linear import Linear, linear
+from geal.models.linear import Linear, bmm_nt, linear
 
 
 def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Tensor) -> Tensor:
@@ -46,11 +46,11 @@ def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Ten
     # memory @ q^T rather than q @ memory^T: the gradient for memory then comes out [B, N, D] like
     # memory's others (a transposed one made autograd's sum of them a strided copy of 8 x 2048 x 512);
     # the scores are made [B, H*T, N] contiguous again for the softmax and dropout (same mask layout)
-    scores = (memory @ q_mem.reshape(B, H * T, D).transpose(1, 2)).transpose(1, 2).contiguous()
+    scores = bmm_nt(memory, q_mem.reshape(B, H * T, D)).transpose(1, 2).contiguous()
     weights = torch.softmax(scores, dim=-1)  # [B, H*T, N]
     if attention.training and attention.dropout > 0:
         weights = F.dropout(weights, attention.dropout)
-    pooled = (weights @ memory).reshape(B, H, T, D)  # attention-weighted memory per head
+    pooled = bmm_nt(weights, memory.transpose(1, 2)).reshape(B, H, T, D)  # attention-weighted memory per head
     values = torch.einsum("bhtd,hed->bthe", pooled, w_v.reshape(H, dh, D))
     values = values + b_v.reshape(H, dh) * weights.sum(-1).reshape(B, H, T).transpose(1, 2)[..., None]
     return linear(values.reshape(B, T, D), attention.out_proj.weight, attention.out_proj.bias)

@@ -138,6 +138,45 @@ def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     return _LinearFunction.apply(x, weight, bias)
 
 
+class _BatchedMatmulFunction(torch.autograd.Function):
+    """out[i] = a[i] b[i]^T per batch element, every product (backward too) through `matmul_nt`."""
+
+    @staticmethod
+    def forward(ctx, a: Tensor, b: Tensor) -> Tensor:
+        ctx.save_for_backward(a, b)
+        return _bmm_nt(a, b)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: Tensor):
+        a, b = ctx.saved_tensors
+        grad_a = _bmm_nt(grad, b.transpose(1, 2)) if ctx.needs_input_grad[0] else None  # dO B
+        grad_b = _bmm_nt(grad.transpose(1, 2), a.transpose(1, 2)) if ctx.needs_input_grad[1] else None  # dO^T A
+        return grad_a, grad_b
+
+
+def _bmm_nt(a: Tensor, b: Tensor) -> Tensor:
+    return torch.stack([matmul_nt(a[i], b[i]) for i in range(a.shape[0])])
+
+
+def bmm_nt(a: Tensor, b: Tensor) -> Tensor:
+    """``a @ b.transpose(1, 2)`` for a [B, M, K] and b [B, N, K] (any strides), its float32 CPU
+    products on oneDNN like `linear`'s (one call per batch element: for the few large elements of
+    an attention over a cloud's points, not for many small ones).
+
+    Returns:
+        Tensor  # [B, M, N]
+    """
+    if a.dim() != 3 or b.dim() != 3 or a.shape[0] != b.shape[0] or a.shape[2] != b.shape[2]:
+        raise ValueError(f"bmm_nt needs a [B, M, K] and b [B, N, K], got {tuple(a.shape)} and {tuple(b.shape)}")
+    B, M, K = a.shape
+    if B == 0 or not _use_onednn(M, K, b.shape[1], a, b):
+        return a @ b.transpose(1, 2)
+    if not torch.is_grad_enabled() or not (a.requires_grad or b.requires_grad):
+        return _bmm_nt(a, b)
+    return _BatchedMatmulFunction.apply(a, b)
+
+
 class Linear(nn.Linear):
     """nn.Linear (same parameters, initialisation and state-dict keys) computed by `linear`."""
 

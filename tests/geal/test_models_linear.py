@@ -12,7 +12,8 @@ from torch import nn
 from geal.models import linear as linear_module
 from geal.models.attention import multi_head_attention
 from geal.models.decoder import kernel_scores
-from geal.models.linear import Linear, _LinearFunction, gemm_backend, linear, set_gemm_backend
+from geal.models.linear import (Linear, _BatchedMatmulFunction, _LinearFunction, bmm_nt, gemm_backend, linear,
+                                 set_gemm_backend)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 ONEDNN = linear_module._onednn_available()
@@ -197,3 +198,27 @@ def test_kernel_scores_equal_bmm_values_and_gradients():
     assert torch.autograd.gradcheck(kernel_scores, (visual[:, :6], kernel))
     with pytest.raises(ValueError, match="kernel_scores needs"):
         kernel_scores(visual, kernel[:, :5])
+
+
+@pytest.mark.parametrize("transposed_b", [False, True])
+def test_bmm_nt_equals_bmm_values_and_gradients(backend, transposed_b):
+    g = torch.Generator().manual_seed(6)
+    a = torch.randn(3, 70, 40, generator=g, requires_grad=True)
+    b_rows = torch.randn(3, 40, 52, generator=g) if transposed_b else torch.randn(3, 52, 40, generator=g)
+    b_rows.requires_grad_()
+    b = b_rows.transpose(1, 2) if transposed_b else b_rows  # [3, 52, 40] either way
+    want = torch.bmm(a, b.transpose(1, 2))
+    got = bmm_nt(a, b)
+    assert torch.allclose(got, want, rtol=1e-5, atol=1e-5)
+    cotangent = torch.randn(want.shape, generator=g)
+    for x, w in zip(torch.autograd.grad(got, (a, b_rows), cotangent), torch.autograd.grad(want, (a, b_rows), cotangent)):
+        assert torch.allclose(x, w, rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="bmm_nt needs"):
+        bmm_nt(a, b[:, :, :5])
+
+
+def test_bmm_nt_backward_formulas_pass_gradcheck_in_float64():
+    g = torch.Generator().manual_seed(7)
+    a = torch.randn(2, 4, 6, generator=g, dtype=torch.double, requires_grad=True)
+    b = torch.randn(2, 5, 6, generator=g, dtype=torch.double, requires_grad=True)
+    assert torch.autograd.gradcheck(_BatchedMatmulFunction.apply, (a, b))
