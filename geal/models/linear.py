@@ -9,9 +9,11 @@ PyTorch's own CPU inference path uses) with an autograd rule of its own.
 
 - ``linear(x, weight, bias)`` is ``F.linear`` with the same semantics; ``Linear`` is ``nn.Linear``
   (same parameters, initialisation and state-dict keys) calling it.
-- oneDNN is used for float32 CPU tensors on x86-64 when PyTorch was built with it; everything else
-  (float64, other devices, tiny inner dimensions, ARM) goes to aten. ``GEAL_GEMM=aten`` turns oneDNN
-  off everywhere, ``set_gemm_backend`` does so in-process (tests, benchmarks).
+- oneDNN is the default on AMD x86-64 CPUs, aten (MKL) on others: on Intel CPUs MKL takes its best
+  path, and oneDNN there is unmeasured. ``GEAL_GEMM=onednn|aten`` chooses for a process,
+  ``set_gemm_backend`` in-process (tests, benchmarks). With oneDNN chosen, float32 CPU products go
+  to it unless they are tiny or need costly transposed copies; everything else (float64, other
+  devices, ARM) goes to aten.
 - Results equal F.linear's up to float rounding (a different summation order); with the same inputs
   and thread count they repeat bit for bit.
 """
@@ -36,13 +38,29 @@ def _onednn_available() -> bool:
             and hasattr(torch.ops.mkldnn, "_linear_pointwise"))
 
 
+def cpu_vendor() -> str:
+    """The CPU's vendor string ("AuthenticAMD", "GenuineIntel", ...) from /proc/cpuinfo, else ""."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("vendor_id"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return ""
+
+
 def _default_backend() -> str:
+    """GEAL_GEMM if set; else oneDNN on AMD CPUs (where MKL takes its AVX2 path) and aten elsewhere:
+    on Intel CPUs MKL runs its own best path, and oneDNN there is unmeasured."""
     chosen = os.environ.get("GEAL_GEMM", "").strip().lower()
     if chosen and chosen not in GEMM_BACKENDS:
         raise ValueError(f"GEAL_GEMM must be one of {GEMM_BACKENDS}, got {chosen!r}")
     if chosen == "aten" or not _onednn_available():
         return "aten"
-    return "onednn"
+    if chosen == "onednn" or cpu_vendor() == "AuthenticAMD":
+        return "onednn"
+    return "aten"
 
 
 _backend = _default_backend()
@@ -82,9 +100,11 @@ def _dense(m: Tensor) -> Tensor:
 
 def matmul_nt(a: Tensor, b: Tensor, bias: Tensor | None = None) -> Tensor:
     """``a @ b.T (+ bias)`` for 2-D ``a`` [M, K] and ``b`` [N, K] (any strides): [M, N]."""
+    # Transposed operands are copied row-major by the op; measured in GEAL's step, letting MKL read
+    # them in place instead (when the copies are large against the product) gained nothing.
     if _use_onednn(a.shape[0], a.shape[1], b.shape[0], a, b, bias):
-        # oneDNN's fast kernels take row- or column-major operands; others (a column slice of a
-        # weight, as PointNet++'s first layers use) fell to a reference kernel ~100x slower.
+        # A column slice of a weight (PointNet++'s first layers) as it is fell to a reference
+        # kernel ~100x slower: row-major copies of such operands.
         a, b = _dense(a), _dense(b)
         if bias is not None and not bias.is_contiguous():
             bias = bias.contiguous()

@@ -222,3 +222,15 @@ def test_bmm_nt_backward_formulas_pass_gradcheck_in_float64():
     a = torch.randn(2, 4, 6, generator=g, dtype=torch.double, requires_grad=True)
     b = torch.randn(2, 5, 6, generator=g, dtype=torch.double, requires_grad=True)
     assert torch.autograd.gradcheck(_BatchedMatmulFunction.apply, (a, b))
+
+
+def test_default_backend_is_onednn_on_amd_cpus_only():
+    env = {k: v for k, v in os.environ.items() if k != "GEAL_GEMM"}
+    env["PYTHONPATH"] = REPO
+    code = "from geal.models.linear import cpu_vendor, gemm_backend; print(gemm_backend(), cpu_vendor())"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    backend, _, vendor = out.stdout.strip().partition(" ")
+    assert backend == ("onednn" if ONEDNN and vendor == "AuthenticAMD" else "aten"), out.stderr
+    env["GEAL_GEMM"] = "onednn"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.split()[0] == ("onednn" if ONEDNN else "aten"), out.stderr
