@@ -2,8 +2,8 @@
 
 PyTorch's x86 wheels run float32 ``aten::mm`` / ``addmm`` on MKL. On AMD CPUs MKL takes its AVX2
 path (it keeps AVX-512 for Intel parts), so on an AVX-512 AMD EPYC (Zen 5) the model's matmuls ran at
-70-80 GFLOP/s per core, while the oneDNN that ships inside the same wheel ran the same shapes at
-150-180 (2026-12-24, 2 cores, ``benchmarks/bench_gemm_backends.py``). GEAL's training step is mostly
+77-90 GFLOP/s per core, while the oneDNN that ships inside the same wheel ran the same shapes at
+136-202 (2026-12-24, ``benchmarks/bench_gemm_backends.py``, benchmarks/results/gemm_backends.md). GEAL's training step is mostly
 matmuls, so this module routes them through oneDNN (``torch.ops.mkldnn._linear_pointwise``, the op
 PyTorch's own CPU inference path uses) with an autograd rule of its own.
 
@@ -12,8 +12,7 @@ PyTorch's own CPU inference path uses) with an autograd rule of its own.
 - oneDNN is the default on AMD x86-64 CPUs, aten (MKL) on others: on Intel CPUs MKL takes its best
   path, and oneDNN there is unmeasured. ``GEAL_GEMM=onednn|aten`` chooses for a process,
   ``set_gemm_backend`` in-process (tests, benchmarks). With oneDNN chosen, float32 CPU products go
-  to it unless they are tiny or need costly transposed copies; everything else (float64, other
-  devices, ARM) goes to aten.
+  to it unless they are tiny; everything else (float64, other devices, ARM) goes to aten.
 - Results equal F.linear's up to float rounding (a different summation order); with the same inputs
   and thread count they repeat bit for bit.
 """
