@@ -15,7 +15,8 @@ machine load hits both alike:
 
 The 2D backbone's features are computed before the clock starts, as the on-disk feature cache
 gives them to every epoch after the first; so are the frozen text encoder's features of the batches'
-questions, which both sides cache per string (``--cold-text`` leaves that cache empty). The first step's loss of both sides is printed too:
+questions, which both sides cache per string, and (this checkout) PointNet++'s per-cloud sampling and
+grouping (``--cold-text`` leaves both memos empty). The first step's loss of both sides is printed too:
 with the same seed and batch they agree up to float rounding, except where a change is meant to
 alter the arithmetic (documented in the output).
 
@@ -94,6 +95,13 @@ def worker(args) -> dict:
             # the first (and, in this checkout's trainer, every step: StageRunner.prefill_text encodes
             # an epoch's questions up front) finds them cached. Warm the cache as those steps see it.
             model.text_encoder.encode_hidden(list(dict.fromkeys(q for b in batches for q in b["question"])))
+        if hasattr(model, "geometry_cache") and not args.cold_text:
+            # PointNet++'s per-cloud sampling and grouping (this checkout memoises it per cloud): every
+            # epoch after the first finds the training clouds in the memo.
+            from geal.models.distinct_clouds import DistinctClouds
+
+            for b in batches:
+                model.geometry_cache.get(DistinctClouds.of(b["points"]).points, model.pointnet.geometry)
         # The first batch's loss without dropout: with the same weights and samples it may differ
         # between the sides by float rounding only (dropout's masks depend on the order of RNG draws).
         model.eval()
@@ -224,8 +232,8 @@ def main() -> int:
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--plan", help=argparse.SUPPRESS)
     parser.add_argument("--cold-text", action="store_true",
-                        help="leave the frozen text encoder's per-question cache empty, so each step encodes its "
-                             "questions (a first epoch's steps without the trainer's up-front encoding)")
+                        help="leave the per-question text cache and the per-cloud geometry memo empty, as a first "
+                             "epoch's steps find them (without the trainer's up-front text encoding)")
     parser.add_argument("--glibc-defaults", action="store_true",
                         help="leave glibc's allocator settings as they are (the trainer keeps freed memory, "
                              "geal/allocator.py)")
@@ -290,7 +298,9 @@ def main() -> int:
              f"{load[0]:.2f} before / {result['load_after'][0]:.2f} after; {args.repeats} alternating workers per "
              f"side x {args.steps} timed steps on the same samples (this checkout's geal-synth and batch order); "
              f"2D backbone features precomputed (the feature cache); the frozen text encoder's cache "
-             + ("empty (--cold-text)." if args.cold_text else "warm with the batches' questions."), "",
+             + ("and the per-cloud geometry memo empty (--cold-text)." if args.cold_text else
+                "warm with the batches' questions, and the per-cloud geometry memo (where the side has one) "
+                "with their clouds."), "",
              "Both sides start from the same initial weights (the new side's, loaded by name); the first "
              "batch's loss without dropout is the like-for-like check of the arithmetic.", "",
              "| code | matmuls | median step s | median CPU s | first batch's loss, eval mode | losses of the first steps (dropout on) |",

@@ -24,8 +24,8 @@ from geal.models.decoder import DynamicKernelDecoder
 from geal.models.fusion import GAFM, TextVisualAlignment
 from geal.models.linear import Linear
 from geal.models.distinct_clouds import DistinctClouds
-from geal.models.point_ops import (interpolation_column_weights, multi_level_interpolate,
-                                   three_nn_weights)
+from geal.models.geometry_cache import GeometryCache
+from geal.models.point_ops import interpolation_column_weights, multi_level_interpolate
 from geal.models.pointnet2 import PointNet2MSG
 from geal.models.text import TextEncoder, TextProjection
 
@@ -93,6 +93,8 @@ class GEAL(nn.Module):
         self.cam = CAM(self.pointnet.out_dim, D, c.cam_dims, c.cam_up_channels, c.image_size) if c.use_cam else None
         self._frozen: list[nn.Module] = []
         self.stage: Optional[int] = None
+        # PointNet++'s sampling and grouping per cloud, reused when a cloud comes back (every epoch)
+        self.geometry_cache = GeometryCache()
 
     # ------------------------------------------------------------------ stages and modes
 
@@ -285,11 +287,13 @@ class GEAL(nn.Module):
         hidden, mask = self.text_encoder.encode_hidden(questions)
         text = self.text_proj3d(hidden.to(device), mask.to(device))
         mask = mask.to(device)
-        pn = self.pointnet(points)  # per distinct cloud
-        neighbours, aligned = [], []  # per level: 3-NN of every point (per cloud), text-aligned features
-        for (xyz, feat), proj, align in zip(pn["levels"], self.level_proj3d, self.align3d):
-            neighbours.append(three_nn_weights(points, xyz))  # [U, N, k] (the question cannot change them)
-            aligned.append(align(text, mask, clouds.per_sample(proj(feat))))  # alignment per scale, [B, S_l, D]
+        geometry = self.geometry_cache.get(points, self.pointnet.geometry)
+        pn = self.pointnet(points, geometry)  # per distinct cloud
+        # per level: 3-NN of every point among the level's centroids (per cloud: the question cannot
+        # change them), and the text-aligned features [B, S_l, D] (alignment per scale)
+        neighbours = list(geometry.level_neighbours)
+        aligned = [align(text, mask, clouds.per_sample(proj(feat)))
+                   for (_, feat), proj, align in zip(pn["levels"], self.level_proj3d, self.align3d)]
         if self.gafm3d is not None:
             # GAFM's pool of each level interpolated to every point, taken at the level's own points.
             pooled = []

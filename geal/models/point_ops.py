@@ -159,6 +159,20 @@ def three_nn_interpolate(target_xyz: Tensor, source_xyz: Tensor, source_features
         copied; with S == 2 the two nearest are used.
     """
     idx, weight = three_nn_weights(target_xyz, source_xyz, eps)
+    return interpolate_neighbours(idx, weight, source_features)
+
+
+def interpolate_neighbours(idx: Tensor, weight: Tensor, source_features: Tensor) -> Tensor:
+    """The interpolation of `three_nn_interpolate` from neighbours found before (three_nn_weights).
+
+    Args:
+        idx: LongTensor  # [B, N, k] indices into S
+        weight: Tensor  # [B, N, k]
+        source_features: Tensor  # [B, S, C]
+
+    Returns:
+        Tensor  # [B, N, C]; differentiable in source_features.
+    """
     B, N, k = idx.shape
     S, C = source_features.shape[1], source_features.shape[2]
     # A weighted sum of looked-up rows without materialising [B, N, 3, C] (7x faster fwd+bwd).

@@ -6,7 +6,8 @@ than the usual 1x1 Conv2d over [B, C, S, K] because the matmul needs no transpos
 """
 from __future__ import annotations
 
-from typing import Sequence
+from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -14,7 +15,52 @@ from torch import Tensor, nn
 from geal.models.config import GEALConfig
 from geal.models.linear import Linear, linear
 from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points,
-                                   three_nn_interpolate)
+                                   interpolate_neighbours, three_nn_weights)
+
+
+def _map(tree, fn: Callable):
+    return fn(tree) if isinstance(tree, Tensor) else tuple(_map(t, fn) for t in tree)
+
+
+def _zip(trees: list, fn: Callable):
+    first = trees[0]
+    if isinstance(first, Tensor):
+        return fn(trees)
+    return tuple(_zip([t[i] for t in trees], fn) for i in range(len(first)))
+
+
+@dataclass(frozen=True)
+class CloudGeometry:
+    """Everything PointNet++ derives from a batch of clouds' coordinates alone: the sampled
+    centroids, their ball-query groups and the 3-NN neighbours of feature propagation. None of it
+    depends on what the network learns, so a cloud seen again (every epoch) may reuse it
+    (geal.models.geometry_cache).
+
+    Attributes:
+        xyz: 4 tensors [U, S_l, 3]: the input points (l = 0), then the SA1..SA3 centroids.
+        groups: per SA level, per radius: LongTensor [U, S_l, K] ball-query indices into level l - 1.
+        fp_neighbours: for FP3, FP2, FP1: (idx LongTensor [U, S_fine, k], weight [U, S_fine, k]) of
+            three_nn_weights(fine, coarse).
+        level_neighbours: per SA level: the 3-NN of every input point among its centroids (GEAL's
+            multi-level fusion; level 1's is FP1's).
+    """
+
+    xyz: tuple
+    groups: tuple
+    fp_neighbours: tuple
+    level_neighbours: tuple
+
+    def _fields(self) -> tuple:
+        return (self.xyz, self.groups, self.fp_neighbours, self.level_neighbours)
+
+    def map(self, fn: Callable[[Tensor], Tensor]) -> "CloudGeometry":
+        """The same geometry with `fn` applied to every tensor."""
+        return CloudGeometry(*_map(self._fields(), fn))
+
+    @staticmethod
+    def cat(parts: Sequence["CloudGeometry"]) -> "CloudGeometry":
+        """Geometries of several batches of clouds as one batch (concatenated along the first dim)."""
+        return CloudGeometry(*_zip([p._fields() for p in parts], lambda ts: torch.cat(ts, dim=0)))
 
 
 class SharedMLP(nn.Module):
@@ -49,20 +95,34 @@ class SetAbstractionMSG(nn.Module):
         self.mlps = nn.ModuleList(SharedMLP(in_dim + 3, widths) for widths in mlps)
         self.out_dim = sum(m.out_dim for m in self.mlps)
 
-    def forward(self, xyz: Tensor, features: Tensor | None) -> tuple[Tensor, Tensor]:
+    @torch.no_grad()
+    def sample(self, xyz: Tensor) -> tuple[Tensor, tuple]:
+        """The centroids (farthest-point sampling) and, per radius, their ball-query groups.
+
+        Args:
+            xyz: Tensor  # [B, N, 3]
+
+        Returns:
+            (new_xyz [B, S, 3], tuple of LongTensor [B, S, K] per radius)
+        """
+        new_xyz = gather_points(xyz, farthest_point_sample(xyz, self.npoint))
+        return new_xyz, tuple(ball_query(xyz, new_xyz, r, k) for r, k in zip(self.radii, self.nsample))
+
+    def forward(self, xyz: Tensor, features: Tensor | None, new_xyz: Tensor | None = None,
+                groups: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor]:
         """
         Args:
             xyz: Tensor  # [B, N, 3]
             features: Tensor | None  # [B, N, C]
+            new_xyz, groups: the output of `sample(xyz)`, or None to compute it.
 
         Returns:
             (new_xyz [B, S, 3], new_features [B, S, out_dim])
         """
-        centre_idx = farthest_point_sample(xyz, self.npoint)
-        new_xyz = gather_points(xyz, centre_idx)
+        if new_xyz is None or groups is None:
+            new_xyz, groups = self.sample(xyz)
         pooled = []
-        for radius, k, mlp in zip(self.radii, self.nsample, self.mlps):
-            idx = ball_query(xyz, new_xyz, radius, k)  # [B, S, K]
+        for idx, mlp in zip(groups, self.mlps):  # idx [B, S, K] per radius
             # The first layer is linear in [x_j - c, f_j], so it is applied once per point and
             # once per centroid, then gathered: W [x_j - c, f_j] = (Wx x_j + Wf f_j) - Wx c.
             # Same result as grouping first, at a fraction of the cost (N rows, not S*K rows).
@@ -85,14 +145,16 @@ class FeaturePropagation(nn.Module):
         self.out_dim = self.mlp.out_dim
 
     def forward(self, xyz_fine: Tensor, xyz_coarse: Tensor, feat_fine: Tensor | None,
-                feat_coarse: Tensor) -> Tensor:
+                feat_coarse: Tensor, neighbours: tuple | None = None) -> Tensor:
+        """neighbours: three_nn_weights(xyz_fine, xyz_coarse) if known, else None to compute them."""
         # The first layer is linear in [interp(f_coarse), f_fine], and the interpolation is a
         # weighted sum of coarse rows: W_c interp(f_coarse) = interp(W_c f_coarse). So the coarse
         # part is projected at the S coarse points and interpolated afterwards (S rows, not N; the
         # [N, C_coarse + C_fine] concatenation is never built). Same result up to float rounding.
         first = self.mlp.layers[0]
         C = feat_coarse.shape[-1]
-        hidden = three_nn_interpolate(xyz_fine, xyz_coarse, linear(feat_coarse, first.weight[:, :C]))
+        idx, weight = neighbours if neighbours is not None else three_nn_weights(xyz_fine, xyz_coarse)
+        hidden = interpolate_neighbours(idx, weight, linear(feat_coarse, first.weight[:, :C]))
         if feat_fine is not None:
             hidden = hidden + linear(feat_fine, first.weight[:, C:])
         return self.mlp.forward_after_first(hidden)
@@ -119,20 +181,45 @@ class PointNet2MSG(nn.Module):
         self.level_dims = (self.sa1.out_dim, self.sa2.out_dim, self.sa3.out_dim)
         self.out_dim = self.fp1.out_dim
 
-    def forward(self, xyz: Tensor) -> dict:
-        """
-        Args:
-            xyz: Tensor  # [B, N, 3], N >= sa1_npoint, finite.
-        """
+    def _check(self, xyz: Tensor) -> None:
         if xyz.dim() != 3 or xyz.shape[-1] != 3:
             raise ValueError(f"points must be [B, N, 3], got {tuple(xyz.shape)}")
         if xyz.shape[1] < self.sa1.npoint:
             raise ValueError(f"points has N={xyz.shape[1]} points; this model needs at least "
                              f"sa1_npoint={self.sa1.npoint}")
-        xyz1, f1 = self.sa1(xyz, None)
-        xyz2, f2 = self.sa2(xyz1, f1)
-        xyz3, f3 = self.sa3(xyz2, f2)
-        u2 = self.fp3(xyz2, xyz3, f2, f3)
-        u1 = self.fp2(xyz1, xyz2, f1, u2)
-        u0 = self.fp1(xyz, xyz1, xyz, u1)
-        return {"point_features": u0, "levels": [(xyz1, f1), (xyz2, f2), (xyz3, f3)]}
+
+    @torch.no_grad()
+    def geometry(self, xyz: Tensor) -> CloudGeometry:
+        """The CloudGeometry of clouds xyz [B, N, 3] (N >= sa1_npoint, finite)."""
+        self._check(xyz)
+        levels, groups = [xyz], []
+        for sa in (self.sa1, self.sa2, self.sa3):
+            centres, grouped = sa.sample(levels[-1])
+            levels.append(centres)
+            groups.append(grouped)
+        x0, x1, x2, x3 = levels
+        fp = (three_nn_weights(x2, x3), three_nn_weights(x1, x2), three_nn_weights(x0, x1))
+        return CloudGeometry(tuple(levels), tuple(groups), fp,
+                             (fp[2], three_nn_weights(x0, x2), three_nn_weights(x0, x3)))
+
+    def forward(self, xyz: Tensor, geometry: CloudGeometry | None = None) -> dict:
+        """
+        Args:
+            xyz: Tensor  # [B, N, 3], N >= sa1_npoint, finite.
+            geometry: `self.geometry(xyz)` if known (a cache), else None to compute it.
+
+        Returns:
+            the dict of the class docstring, plus "geometry" (the CloudGeometry used).
+        """
+        self._check(xyz)
+        g = geometry if geometry is not None else self.geometry(xyz)
+        if g.xyz[0].shape != xyz.shape:
+            raise ValueError(f"geometry is of clouds {tuple(g.xyz[0].shape)}, not of points {tuple(xyz.shape)}")
+        _, x1, x2, x3 = g.xyz
+        xyz1, f1 = self.sa1(xyz, None, x1, g.groups[0])
+        xyz2, f2 = self.sa2(xyz1, f1, x2, g.groups[1])
+        xyz3, f3 = self.sa3(xyz2, f2, x3, g.groups[2])
+        u2 = self.fp3(xyz2, xyz3, f2, f3, g.fp_neighbours[0])
+        u1 = self.fp2(xyz1, xyz2, f1, u2, g.fp_neighbours[1])
+        u0 = self.fp1(xyz, xyz1, xyz, u1, g.fp_neighbours[2])
+        return {"point_features": u0, "levels": [(xyz1, f1), (xyz2, f2), (xyz3, f3)], "geometry": g}
