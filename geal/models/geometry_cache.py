@@ -6,10 +6,11 @@ work done twice: farthest-point sampling, ball queries and four 3-NN searches to
 batch of three clouds, 12% of the quickstart's one-thread stage-2 step (2026-12-24, AMD EPYC Zen 5).
 
 Clouds are keyed by the sha256 of their coordinates' bytes (and shape, dtype), so a hit is the same
-cloud bit for bit. A missing cloud is computed alone, never together with the other clouds of its
-batch, so its geometry does not depend on which batch first met it (a resumed run, with an empty
-cache, repeats an uninterrupted one). Index tensors are stored as int32, the oldest clouds are
-dropped beyond ``max_clouds``.
+cloud bit for bit. The missing clouds of a batch are computed together: every operation of the
+geometry works on each cloud on its own, so a cloud's geometry does not depend on the batch that
+first met it, and a resumed run, with an empty memo, repeats an uninterrupted one
+(tests/geal/test_models_geometry_cache.py checks batched against one-by-one, bit for bit). Index
+tensors are stored as int32; the least recently used clouds are dropped beyond ``max_clouds``.
 """
 from __future__ import annotations
 
@@ -66,18 +67,18 @@ class GeometryCache:
         """
         if points.device.type != "cpu" or points.dim() != 3:
             return compute(points)
-        parts = []
-        for cloud in points:
-            key = self._key(cloud)
-            stored = self._store.get(key)
-            if stored is None:
-                self.misses += 1
-                stored = compute(cloud[None]).map(_stored)
-                self._store[key] = stored
-                while len(self._store) > self.max_clouds:
-                    self._store.popitem(last=False)
-            else:
-                self.hits += 1
-                self._store.move_to_end(key)
-            parts.append(stored)
-        return CloudGeometry.cat(parts).map(_restored)
+        keys = [self._key(cloud) for cloud in points]
+        found = {key: self._store[key] for key in keys if key in self._store}
+        missing = [i for i, key in enumerate(keys) if key not in found and keys.index(key) == i]
+        if missing:
+            computed = compute(points[missing])
+            for j, i in enumerate(missing):
+                found[keys[i]] = computed.map(lambda t, j=j: _stored(t[j:j + 1]))
+        self.misses += len(missing)
+        self.hits += len(keys) - len(missing)
+        for key in keys:  # most recently used last
+            self._store[key] = found[key]
+            self._store.move_to_end(key)
+        while len(self._store) > self.max_clouds:
+            self._store.popitem(last=False)
+        return CloudGeometry.cat([found[key] for key in keys]).map(_restored)
