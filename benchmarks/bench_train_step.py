@@ -16,7 +16,7 @@ machine load hits both alike:
 The 2D backbone's features are computed before the clock starts, as the on-disk feature cache
 gives them to every epoch after the first; so are the frozen text encoder's features of the batches'
 questions, which both sides cache per string, and (this checkout) PointNet++'s per-cloud sampling and
-grouping (``--cold-text`` leaves both memos empty). The first step's loss of both sides is printed too:
+grouping (``--cold-caches`` leaves both memos empty). The first step's loss of both sides is printed too:
 with the same seed and batch they agree up to float rounding, except where a change is meant to
 alter the arithmetic (documented in the output).
 
@@ -90,12 +90,12 @@ def worker(args) -> dict:
     runner = StageRunner(model, 2, stage_cfg, cache=None, target_cache=None, device=torch.device("cpu"))
     with torch.no_grad():
         features = [model.backbone_features(b["points"]) if model.config.use_2d else None for b in batches]
-        if not args.cold_text and not getattr(model.config, "text_finetune", True):
+        if not args.cold_caches and not getattr(model.config, "text_finetune", True):
             # Both sides' frozen text encoders cache each question's features, so every epoch after
             # the first (and, in this checkout's trainer, every step: StageRunner.prefill_text encodes
             # an epoch's questions up front) finds them cached. Warm the cache as those steps see it.
             model.text_encoder.encode_hidden(list(dict.fromkeys(q for b in batches for q in b["question"])))
-        if hasattr(model, "geometry_cache") and not args.cold_text:
+        if hasattr(model, "geometry_cache") and not args.cold_caches:
             # PointNet++'s per-cloud sampling and grouping (this checkout memoises it per cloud): every
             # epoch after the first finds the training clouds in the memo.
             from geal.models.distinct_clouds import DistinctClouds
@@ -177,7 +177,7 @@ def run_side(side: str, args, pythonpath: str, config: str) -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--json-out", out, "--threads", str(args.threads),
            "--steps", str(args.steps), "--batch-size", str(args.batch_size), "--config", config,
            "--batches", args.batches, "--plan", args.plan] + (["--glibc-defaults"] if args.glibc_defaults else []) \
-        + (["--cold-text"] if args.cold_text else [])
+        + (["--cold-caches"] if args.cold_caches else [])
     try:
         subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         with open(out, encoding="utf-8") as f:
@@ -231,7 +231,7 @@ def main() -> int:
                         help="with --worker: print torch.profiler's operator table of one step")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--plan", help=argparse.SUPPRESS)
-    parser.add_argument("--cold-text", action="store_true",
+    parser.add_argument("--cold-caches", action="store_true",
                         help="leave the per-question text cache and the per-cloud geometry memo empty, as a first "
                              "epoch's steps find them (without the trainer's up-front text encoding)")
     parser.add_argument("--glibc-defaults", action="store_true",
@@ -298,7 +298,7 @@ def main() -> int:
              f"{load[0]:.2f} before / {result['load_after'][0]:.2f} after; {args.repeats} alternating workers per "
              f"side x {args.steps} timed steps on the same samples (this checkout's geal-synth and batch order); "
              f"2D backbone features precomputed (the feature cache); the frozen text encoder's cache "
-             + ("and the per-cloud geometry memo empty (--cold-text)." if args.cold_text else
+             + ("and the per-cloud geometry memo empty (--cold-caches)." if args.cold_caches else
                 "warm with the batches' questions, and the per-cloud geometry memo (where the side has one) "
                 "with their clouds."), "",
              "Both sides start from the same initial weights (the new side's, loaded by name); the first "
