@@ -14,7 +14,6 @@ Writes --out/gemm_backends.json and .md (atomically).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -93,7 +92,7 @@ def main() -> int:
     import torch
 
     from bench_train_step import cpu_model
-    from geal.atomic import atomic_write
+    from geal.evaluate import write_results
     from geal.models.linear import _onednn_available
 
     if not _onednn_available():
@@ -112,12 +111,7 @@ def main() -> int:
         lines.append(f"| {r['threads']} | {r['form']} | {r['M']} x {r['K']} x {r['N']} | {r['aten_gflops']:.1f} | "
                      f"{r['onednn_gflops']:.1f} | {r['speedup']:.2f}x ({r['speedup_min']:.2f}–{r['speedup_max']:.2f}) | "
                      f"{r['max_abs_diff']:.1e} |")
-    os.makedirs(args.out, exist_ok=True)
-    stem = os.path.join(args.out, args.name)
-    with atomic_write(stem + ".json", "w", encoding="utf-8") as f:
-        json.dump(result, f, indent=2)
-    with atomic_write(stem + ".md", "w", encoding="utf-8") as f:
-        f.write("\n".join(lines) + "\n")
+    write_results(args.out, args.name, result, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

@@ -246,7 +246,7 @@ def main() -> int:
         return 0
 
     sys.path.insert(0, REPO)
-    from geal.atomic import atomic_write
+    from geal.evaluate import write_results
 
     from geal.config import load as load_config
 
@@ -318,15 +318,10 @@ def main() -> int:
     lines += ["", f"**Speed-up: {speedup:.2f}x** (old median / new median). Both sides' batches held "
               + ("the same samples and questions." if same_samples else
                  "**different** samples or questions (the old side's dataset draws them otherwise).")]
-    os.makedirs(args.out, exist_ok=True)
     label = os.path.splitext(os.path.basename(args.config))[0]
     if args.baseline_config:
         label += "_vs_" + os.path.splitext(os.path.basename(args.baseline_config))[0]
-    stem = os.path.join(args.out, f"train_step_{label}_{args.batches}_vs_{args.baseline}")
-    with atomic_write(stem + ".json", "w", encoding="utf-8") as f:
-        json.dump(result, f, indent=2)
-    with atomic_write(stem + ".md", "w", encoding="utf-8") as f:
-        f.write("\n".join(lines) + "\n")
+    write_results(args.out, f"train_step_{label}_{args.batches}_vs_{args.baseline}", result, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
