@@ -21,10 +21,10 @@ from geal.models.cam import CAM
 from geal.models.conditioning import FiLM, SentenceEmbedding
 from geal.models.config import GEALConfig
 from geal.models.decoder import DynamicKernelDecoder
-from geal.models.fusion import GAFM, TextVisualAlignment
-from geal.models.linear import Linear
 from geal.models.distinct_clouds import DistinctClouds
+from geal.models.fusion import GAFM, TextVisualAlignment
 from geal.models.geometry_cache import GeometryCache
+from geal.models.linear import Linear
 from geal.models.point_ops import interpolation_column_weights, multi_level_interpolate
 from geal.models.pointnet2 import PointNet2MSG
 from geal.models.text import TextEncoder, TextProjection
