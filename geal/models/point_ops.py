@@ -249,12 +249,17 @@ def multi_level_interpolate(neighbours: list, level_features: list, level_weight
                          f"feature levels and {level_weights.shape[-1]} level weights must agree")
     B, N = neighbours[0][0].shape[:2]
     C = level_features[0].shape[-1]
-    table = torch.cat(level_features, dim=1)  # [B, S_total, C]
+    # Each level's weight scales its (few) rows of the table, not the B*N*k lookup weights: the
+    # lookup weights then need no gradient, and autograd skips embedding_bag's per-sample-weight
+    # backward (a dot product per looked-up row, B*N*k of them; 13 ms of a 735 ms width-512 step).
+    # The level weights' gradient comes from the [B, S_l, C] scaling instead.
+    table = torch.cat([features * level_weights[:, level, None, None]
+                       for level, features in enumerate(level_features)], dim=1)  # [B, S_total, C]
     S_total = table.shape[1]
     indices, weights, offset = [], [], 0
-    for level, ((idx, weight), features) in enumerate(zip(neighbours, level_features)):
+    for (idx, weight), features in zip(neighbours, level_features):
         indices.append(idx + offset)
-        weights.append(weight.to(table.dtype) * level_weights[:, level, None, None])
+        weights.append(weight.to(table.dtype))
         offset += features.shape[1]
     index = _flat_index(torch.cat(indices, dim=2), S_total).reshape(B * N, -1)
     weights = torch.cat(weights, dim=2).reshape(B * N, -1)
