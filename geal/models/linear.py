@@ -169,9 +169,23 @@ class _BatchedMatmulFunction(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, grad: Tensor):
         a, b = ctx.saved_tensors
-        grad_a = _bmm_nt(grad, b.transpose(1, 2)) if ctx.needs_input_grad[0] else None  # dO B
-        grad_b = _bmm_nt(grad.transpose(1, 2), a.transpose(1, 2)) if ctx.needs_input_grad[1] else None  # dO^T A
+        grad_a = grad_b = None
+        # Each gradient comes out in its input's layout: for an input that is a transposed view
+        # (attend_memory's memory.transpose(1, 2)), the transposed product, transposed back. Autograd
+        # adds it to the tensor's other gradients, and a [B, N, D] sum with a transposed operand was a
+        # strided pass: 10 ms for 8 x 2048 x 512 on one thread, against 1.4 ms for two row-major ones.
+        if ctx.needs_input_grad[0]:  # dO B
+            grad_a = (_bmm_nt(b.transpose(1, 2), grad).transpose(1, 2) if _is_transposed(a)
+                      else _bmm_nt(grad, b.transpose(1, 2)))
+        if ctx.needs_input_grad[1]:  # dO^T A
+            grad_b = (_bmm_nt(a.transpose(1, 2), grad.transpose(1, 2)).transpose(1, 2) if _is_transposed(b)
+                      else _bmm_nt(grad.transpose(1, 2), a.transpose(1, 2)))
         return grad_a, grad_b
+
+
+def _is_transposed(m: Tensor) -> bool:
+    """Whether batched matrices m [B, R, C] are a transposed view of row-major ones."""
+    return not m.is_contiguous() and m.transpose(1, 2).is_contiguous()
 
 
 def _bmm_nt(a: Tensor, b: Tensor) -> Tensor:

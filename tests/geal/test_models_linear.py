@@ -200,28 +200,61 @@ def test_kernel_scores_equal_bmm_values_and_gradients():
         kernel_scores(visual, kernel[:, :5])
 
 
-@pytest.mark.parametrize("transposed_b", [False, True])
-def test_bmm_nt_equals_bmm_values_and_gradients(backend, transposed_b):
+def test_kernel_scores_float32_on_each_backend(backend):
+    # large enough for oneDNN's matrix-vector products (the float64 test above stays on aten)
     g = torch.Generator().manual_seed(6)
-    a = torch.randn(3, 70, 40, generator=g, requires_grad=True)
+    visual = torch.randn(3, 300, 256, generator=g, requires_grad=True)
+    kernel = torch.randn(3, 256, generator=g, requires_grad=True)
+    got = kernel_scores(visual, kernel)
+    want = torch.bmm(visual.double(), kernel.double()[:, :, None])[..., 0]
+    assert got.dtype == torch.float32 and torch.allclose(got.double(), want, rtol=1e-5, atol=1e-4)
+    cotangent = torch.randn(got.shape, generator=g)
+    grads = torch.autograd.grad(got, (visual, kernel), cotangent)
+    wants = torch.autograd.grad(want, (visual, kernel), cotangent.double())
+    for a, w in zip(grads, wants):
+        assert torch.allclose(a.double(), w.double(), rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("transposed_a", [False, True])
+@pytest.mark.parametrize("transposed_b", [False, True])
+def test_bmm_nt_equals_bmm_values_and_gradients(backend, transposed_a, transposed_b):
+    g = torch.Generator().manual_seed(6)
+    a_rows = torch.randn(3, 40, 70, generator=g) if transposed_a else torch.randn(3, 70, 40, generator=g)
     b_rows = torch.randn(3, 40, 52, generator=g) if transposed_b else torch.randn(3, 52, 40, generator=g)
+    a_rows.requires_grad_()
     b_rows.requires_grad_()
+    a = a_rows.transpose(1, 2) if transposed_a else a_rows  # [3, 70, 40] either way
     b = b_rows.transpose(1, 2) if transposed_b else b_rows  # [3, 52, 40] either way
     want = torch.bmm(a, b.transpose(1, 2))
     got = bmm_nt(a, b)
     assert torch.allclose(got, want, rtol=1e-5, atol=1e-5)
     cotangent = torch.randn(want.shape, generator=g)
-    for x, w in zip(torch.autograd.grad(got, (a, b_rows), cotangent), torch.autograd.grad(want, (a, b_rows), cotangent)):
+    for x, w in zip(torch.autograd.grad(got, (a_rows, b_rows), cotangent, retain_graph=True),
+                    torch.autograd.grad(want, (a_rows, b_rows), cotangent)):
         assert torch.allclose(x, w, rtol=1e-5, atol=1e-4)
     with pytest.raises(ValueError, match="bmm_nt needs"):
         bmm_nt(a, b[:, :, :5])
+    if backend == "aten":
+        return  # torch's own bmm and its backward, with torch's layouts
+    # each gradient in its input's layout (a transposed view's comes out transposed, so that autograd
+    # adds it to the row-major tensor's other gradients without a strided pass)
+    grad_a, grad_b = torch.autograd.grad(got, (a, b), cotangent)
+    assert grad_a.transpose(1, 2).is_contiguous() if transposed_a else grad_a.is_contiguous()
+    assert grad_b.transpose(1, 2).is_contiguous() if transposed_b else grad_b.is_contiguous()
 
 
-def test_bmm_nt_backward_formulas_pass_gradcheck_in_float64():
+@pytest.mark.parametrize("transposed", [False, True])
+def test_bmm_nt_backward_formulas_pass_gradcheck_in_float64(transposed):
     g = torch.Generator().manual_seed(7)
     a = torch.randn(2, 4, 6, generator=g, dtype=torch.double, requires_grad=True)
     b = torch.randn(2, 5, 6, generator=g, dtype=torch.double, requires_grad=True)
-    assert torch.autograd.gradcheck(_BatchedMatmulFunction.apply, (a, b))
+    if transposed:  # the transposed-layout formulas of the backward
+        a = torch.randn(2, 6, 4, generator=g, dtype=torch.double, requires_grad=True)
+        b = torch.randn(2, 6, 5, generator=g, dtype=torch.double, requires_grad=True)
+        assert torch.autograd.gradcheck(lambda x, y: _BatchedMatmulFunction.apply(x.transpose(1, 2), y.transpose(1, 2)),
+                                        (a, b))
+    else:
+        assert torch.autograd.gradcheck(_BatchedMatmulFunction.apply, (a, b))
 
 
 def test_default_backend_is_onednn_on_amd_cpus_only():
