@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from geal.models.dropout import dropout
 from geal.models.linear import linear
 
 
@@ -61,7 +62,14 @@ def multi_head_attention(attention: nn.MultiheadAttention, query: Tensor, key: T
         if key_padding_mask.dtype != torch.bool:
             raise ValueError(f"key_padding_mask must be a bool tensor, got {key_padding_mask.dtype}")
         mask = ~key_padding_mask[:, None, None, :]  # True where a key takes part
-    dropout = attention.dropout if attention.training else 0.0
-    out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=dropout)
+    if attention.training and attention.dropout > 0:
+        # SDPA's own math for training with dropout (it has no fused CPU kernel for it), with
+        # geal.models.dropout's masks instead of its bernoulli_
+        scores = q @ k.transpose(-2, -1) * (D // H) ** -0.5
+        if mask is not None:
+            scores = scores.masked_fill(~mask, float("-inf"))
+        out = dropout(scores.softmax(dim=-1), attention.dropout) @ v
+    else:
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
     out = out.transpose(1, 2).reshape(B, T, D)
     return linear(out, attention.out_proj.weight, attention.out_proj.bias)

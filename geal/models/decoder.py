@@ -5,11 +5,11 @@ import math
 from typing import Optional
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
 from geal.models.attention import multi_head_attention
+from geal.models.dropout import Dropout, dropout
 from geal.models.linear import Linear, bmm_nt, linear
 
 
@@ -49,7 +49,7 @@ def attend_memory(attention: nn.MultiheadAttention, queries: Tensor, memory: Ten
     scores = bmm_nt(memory, q_mem.reshape(B, H * T, D)).transpose(1, 2).contiguous()
     weights = torch.softmax(scores, dim=-1)  # [B, H*T, N]
     if attention.training and attention.dropout > 0:
-        weights = F.dropout(weights, attention.dropout)
+        weights = dropout(weights, attention.dropout)
     pooled = bmm_nt(weights, memory.transpose(1, 2)).reshape(B, H, T, D)  # attention-weighted memory per head
     values = torch.einsum("bhtd,hed->bthe", pooled, w_v.reshape(H, dh, D))
     values = values + b_v.reshape(H, dh) * weights.sum(-1).reshape(B, H, T).transpose(1, 2)[..., None]
@@ -68,7 +68,9 @@ class _KernelScores(torch.autograd.Function):
     @staticmethod
     def forward(ctx, visual: Tensor, kernel: Tensor) -> Tensor:
         ctx.save_for_backward(visual, kernel)
-        return torch.bmm(visual, kernel[:, :, None])[..., 0]
+        # bmm_nt: on oneDNN one matrix-vector product per sample, 1.9 ms for 8 x 2048 x 512 on one
+        # thread against MKL's bmm with one column, 7.6 ms (aten where oneDNN is off: the same bmm).
+        return bmm_nt(visual, kernel[:, None, :])[..., 0]
 
     @staticmethod
     @once_differentiable
@@ -103,7 +105,12 @@ class KernelDecoderLayer(nn.TransformerDecoderLayer):
     the memory runs as `attend_memory`: the decoder's queries are the ~40 text tokens, its memory
     the 2048 points of a cloud, where projecting the memory dominated a training step. Every
     projection goes through geal.models.linear (the self-attention and the other cross-attention
-    through geal.models.attention)."""
+    through geal.models.attention). Its dropouts are geal.models.dropout's."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        for name in ("dropout", "dropout1", "dropout2", "dropout3"):
+            setattr(self, name, Dropout(getattr(self, name).p))
 
     def _sa_block(self, x: Tensor, attn_mask, key_padding_mask, is_causal: bool = False) -> Tensor:
         if attn_mask is not None or is_causal:

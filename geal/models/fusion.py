@@ -9,6 +9,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from geal.models.attention import multi_head_attention
+from geal.models.dropout import Dropout
 from geal.models.linear import Linear
 
 
@@ -82,10 +83,10 @@ class TokenChannelMixer(nn.Module):
     def __init__(self, num_tokens: int, dim: int, token_hidden: int, channel_hidden: int, dropout: float):
         super().__init__()
         self.norm1 = nn.LayerNorm(dim)
-        self.token_mlp = nn.Sequential(Linear(num_tokens, token_hidden), nn.GELU(), nn.Dropout(dropout),
+        self.token_mlp = nn.Sequential(Linear(num_tokens, token_hidden), nn.GELU(), Dropout(dropout),
                                        Linear(token_hidden, num_tokens))
         self.norm2 = nn.LayerNorm(dim)
-        self.channel_mlp = nn.Sequential(Linear(dim, channel_hidden), nn.GELU(), nn.Dropout(dropout),
+        self.channel_mlp = nn.Sequential(Linear(dim, channel_hidden), nn.GELU(), Dropout(dropout),
                                          Linear(channel_hidden, dim))
 
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
@@ -114,9 +115,9 @@ class TextVisualAlignment(nn.Module):
         self.mixer = TokenChannelMixer(num_tokens, dim, token_hidden, channel_hidden, dropout)
         self.visual_to_text = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
         self.norm_visual = nn.LayerNorm(dim)
-        self.ffn = nn.Sequential(Linear(dim, ffn_dim), nn.GELU(), nn.Dropout(dropout), Linear(ffn_dim, dim))
+        self.ffn = nn.Sequential(Linear(dim, ffn_dim), nn.GELU(), Dropout(dropout), Linear(ffn_dim, dim))
         self.norm_ffn = nn.LayerNorm(dim)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def forward(self, text: Tensor, text_mask: Tensor, visual: Tensor) -> Tensor:
         """

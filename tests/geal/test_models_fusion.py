@@ -5,6 +5,7 @@ import torch
 from torch import nn
 
 from geal.models.decoder import DynamicKernelDecoder, KernelDecoderLayer, attend_memory
+from geal.models.dropout import dropout
 from geal.models.fusion import GAFM, GranularityGate, TextVisualAlignment
 
 
@@ -116,7 +117,8 @@ def test_kernel_decoder_layer_equals_the_stock_layer_values_and_gradients(heads,
 
 
 def test_attend_memory_keeps_the_value_bias_under_dropout():
-    # With dropout the weights of a query no longer sum to 1; the value bias must follow them.
+    # With dropout the weights of a query no longer sum to 1; the value bias must follow them (the
+    # reference draws the same masks: geal.models.dropout, same seed).
     torch.manual_seed(0)
     attention = nn.MultiheadAttention(16, 2, dropout=0.5, batch_first=True).double().train()
     nn.init.normal_(attention.in_proj_bias)
@@ -130,7 +132,7 @@ def test_attend_memory_keeps_the_value_bias_under_dropout():
     q = (queries @ w_q.T + b_q).reshape(2, 3, H, dh).transpose(1, 2)
     k = (memory @ w_k.T + b_k).reshape(2, 40, H, dh).transpose(1, 2)
     v = (memory @ w_v.T + b_v).reshape(2, 40, H, dh).transpose(1, 2)
-    weights = torch.nn.functional.dropout(torch.softmax(q @ k.transpose(-1, -2) / dh ** 0.5, -1), 0.5)
+    weights = dropout(torch.softmax(q @ k.transpose(-1, -2) / dh ** 0.5, -1), 0.5)
     want = attention.out_proj((weights @ v).transpose(1, 2).reshape(2, 3, 16))
     assert torch.allclose(got, want, atol=1e-10)
 
