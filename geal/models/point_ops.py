@@ -235,7 +235,7 @@ def multi_level_interpolate(neighbours: list, level_features: list, level_weight
     Args:
         neighbours: L pairs (idx LongTensor [B, N, k_l], weight Tensor [B, N, k_l]) from three_nn_weights.
         level_features: L tensors [B, S_l, C].
-        level_weights: Tensor  # [B, L] (differentiable: the gradient reaches it through the lookup weights).
+        level_weights: Tensor  # [B, L] (differentiable: the gradient reaches it through the scaled table rows).
         base: optional Tensor  # [U, N, C] added to the result, row base_index[b] for sample b (a
             per-cloud term such as GEAL's point projection, looked up in the same pass rather than
             gathered to [B, N, C] and added).
