@@ -36,10 +36,10 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
-import resource
 import tempfile
 import time
 
@@ -111,6 +111,16 @@ def worker(args) -> dict:
         runner.backbone_features = lambda points, _f=features[0]: _f
         eval_loss = float(runner.losses_of(batches[0])["loss"])
     model.train()
+
+    def train_step(batch, feats) -> float:
+        """One step of the trainer's stage 2 on a batch (its backbone features given); its loss."""
+        runner.backbone_features = lambda points: feats
+        loss = runner.losses_of(batch)["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        return float(loss.detach())
+
     times, cpu, losses, faults = [], [], [], []
     # Warm-up: every batch once untimed (--warm-passes), or the first step only. A training run takes
     # hundreds of steps over a few batch shapes; its first steps grow the heap (page faults: 15,000
@@ -119,29 +129,20 @@ def worker(args) -> dict:
     plan = list(zip(batches, features))
     warm = plan * args.warm_passes if args.warm_passes > 0 else plan[:1]
     timed = plan if args.warm_passes > 0 else plan[1:]
-    for index, (batch, feats) in enumerate(warm + timed):
-        runner.backbone_features = lambda points, _f=feats: _f
+    for batch, feats in warm:
+        losses.append(train_step(batch, feats))
+    for batch, feats in timed:
         faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         start, start_cpu = time.perf_counter(), time.process_time()
-        loss = runner.losses_of(batch)["loss"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        if index >= len(warm):
-            times.append(time.perf_counter() - start)
-            cpu.append(time.process_time() - start_cpu)
-            faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0)
-        losses.append(float(loss.detach()))
+        losses.append(train_step(batch, feats))
+        times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0)
     if args.profile:
         from torch.profiler import ProfilerActivity, profile
 
-        batch, feats = batches[1], features[1]
-        runner.backbone_features = lambda points: feats
         with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
-            loss = runner.losses_of(batch)["loss"]
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
+            train_step(*plan[1 % len(plan)])
         print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.profile_rows))
         print(prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total", row_limit=args.profile_rows))
     clouds = [len({b["points"][i].numpy().tobytes() for i in range(args.batch_size)})
