@@ -75,6 +75,53 @@ def _flat_index(index: Tensor, rows_per_batch: int) -> Tensor:
     return index + offset
 
 
+class _WeightedBagSum(torch.autograd.Function):
+    """out[r] = sum_k weight[r, k] * table[index[r, k]], differentiable in the table only.
+
+    The forward is F.embedding_bag's. Its table gradient in aten (``_embedding_bag_dense_backward``)
+    is a serial loop: 18 ms of a width-512 GEAL step on 2 threads, 26 ms on one. Here the gradient is
+    another embedding_bag forward, which aten runs in parallel and vectorised: the lookups sorted by
+    table row (a stable sort, so each row sums its entries in lookup order, the same bits on any
+    thread count) make one bag per table row, of the output rows' gradients weighted by the same
+    weights.
+    """
+
+    @staticmethod
+    def forward(ctx, index: Tensor, weight: Tensor, table: Tensor) -> Tensor:
+        flat = index.reshape(-1)
+        ctx.save_for_backward(flat, weight.reshape(-1))
+        ctx.table_shape, ctx.lookups = table.shape, index.shape[1]
+        return F.embedding_bag(index, table, mode="sum", per_sample_weights=weight)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: Tensor):
+        flat, weight = ctx.saved_tensors
+        rows = ctx.table_shape[0]
+        by_row, order = torch.sort(flat, stable=True)
+        counts = torch.bincount(by_row, minlength=rows)
+        starts = torch.cumsum(counts, 0) - counts
+        grad_table = F.embedding_bag(torch.div(order, ctx.lookups, rounding_mode="floor"), grad.contiguous(), starts,
+                                     mode="sum", per_sample_weights=weight[order].to(grad.dtype))
+        return None, None, grad_table
+
+
+def weighted_bag_sum(index: Tensor, weight: Tensor, table: Tensor) -> Tensor:
+    """``F.embedding_bag(index, table, mode="sum", per_sample_weights=weight)`` with a parallel table gradient.
+
+    Args:
+        index: LongTensor  # [R, K] rows of table
+        weight: Tensor  # [R, K]; constant (a weight that needs a gradient takes F.embedding_bag's path)
+        table: Tensor  # [T, C]
+
+    Returns:
+        Tensor  # [R, C]
+    """
+    if weight.requires_grad or index.dim() != 2 or table.dim() != 2:
+        return F.embedding_bag(index, table, mode="sum", per_sample_weights=weight)
+    return _WeightedBagSum.apply(index, weight, table)
+
+
 def gather_points(values: Tensor, index: Tensor) -> Tensor:
     """Gather rows of `values` per batch.
 
@@ -176,8 +223,8 @@ def interpolate_neighbours(idx: Tensor, weight: Tensor, source_features: Tensor)
     B, N, k = idx.shape
     S, C = source_features.shape[1], source_features.shape[2]
     # A weighted sum of looked-up rows without materialising [B, N, 3, C] (7x faster fwd+bwd).
-    out = F.embedding_bag(_flat_index(idx, S).reshape(B * N, k), source_features.reshape(B * S, C),
-                          mode="sum", per_sample_weights=weight.reshape(B * N, k).to(source_features.dtype))
+    out = weighted_bag_sum(_flat_index(idx, S).reshape(B * N, k), weight.reshape(B * N, k).to(source_features.dtype),
+                           source_features.reshape(B * S, C))
     return out.reshape(B, N, C)
 
 
@@ -271,5 +318,5 @@ def multi_level_interpolate(neighbours: list, level_features: list, level_weight
         index = torch.cat([index, rows.reshape(B * N, 1)], dim=1)
         weights = torch.cat([weights, weights.new_ones(B * N, 1)], dim=1)
         table = torch.cat([table, base.reshape(-1, C).to(table.dtype)])
-    out = F.embedding_bag(index, table, mode="sum", per_sample_weights=weights)
+    out = weighted_bag_sum(index, weights, table)
     return out.reshape(B, N, C)

@@ -1,9 +1,10 @@
 """Point ops against brute-force references."""
 import pytest
 import torch
+import torch.nn.functional as F
 
 from geal.models.point_ops import (ball_query, farthest_point_sample, gather_points, interpolation_column_weights,
-                                   multi_level_interpolate, three_nn_interpolate, three_nn_weights)
+                                   multi_level_interpolate, three_nn_interpolate, three_nn_weights, weighted_bag_sum)
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -144,3 +145,65 @@ def test_interpolation_column_weights_give_the_mean_of_the_interpolation():
     assert torch.allclose(columns.sum(1), torch.ones(2), atol=1e-6)
     mean = three_nn_interpolate(targets, sources, feats).mean(1)
     assert torch.allclose(torch.bmm(columns[:, None], feats)[:, 0], mean, atol=1e-5)
+
+
+def _bag_case(dtype, R=40, K=4, T=13, C=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    index = torch.randint(0, T - 2, (R, K), generator=g)  # rows T-2, T-1 are never looked up
+    index[0] = 3  # one output row looking up the same table row K times
+    weight = torch.rand(R, K, generator=g, dtype=dtype)
+    table = torch.randn(T, C, generator=g, dtype=dtype)
+    return index, weight, table
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_weighted_bag_sum_matches_embedding_bag_values_and_table_gradient(dtype):
+    index, weight, table = _bag_case(dtype)
+    cot = torch.randn(index.shape[0], table.shape[1], dtype=dtype, generator=torch.Generator().manual_seed(1))
+    ours_table = table.clone().requires_grad_()
+    ref_table = table.clone().requires_grad_()
+    ours = weighted_bag_sum(index, weight, ours_table)
+    ref = F.embedding_bag(index, ref_table, mode="sum", per_sample_weights=weight)
+    torch.testing.assert_close(ours, ref, rtol=0, atol=0)
+    ours.backward(cot)
+    ref.backward(cot)
+    torch.testing.assert_close(ours_table.grad, ref_table.grad)
+    assert torch.all(ours_table.grad[-2:] == 0)  # rows no lookup reads get no gradient
+    # the table gradient by definition: sum over lookups of weight * the output row's cotangent
+    expected = torch.zeros_like(table)
+    for r in range(index.shape[0]):
+        for k in range(index.shape[1]):
+            expected[index[r, k]] += weight[r, k] * cot[r]
+    torch.testing.assert_close(ours_table.grad, expected)
+
+
+def test_weighted_bag_sum_gradcheck_float64():
+    index, weight, table = _bag_case(torch.float64, R=9, K=3, T=7, C=3)
+    table.requires_grad_()
+    assert torch.autograd.gradcheck(lambda t: weighted_bag_sum(index, weight, t), (table,))
+
+
+def test_weighted_bag_sum_with_weight_gradient_takes_embedding_bags_path():
+    index, weight, table = _bag_case(torch.float64)
+    weight.requires_grad_()
+    table.requires_grad_()
+    weighted_bag_sum(index, weight, table).sum().backward()
+    assert weight.grad is not None and torch.all(torch.isfinite(weight.grad))
+    # d/dw[r, k] of sum(out) = sum of table row index[r, k]
+    torch.testing.assert_close(weight.grad, table.detach().sum(1)[index])
+
+
+def test_weighted_bag_sum_gradient_is_the_same_bits_on_one_and_two_threads():
+    index, weight, table = _bag_case(torch.float32, R=4096, K=9, T=300, C=64)
+    cot = torch.randn(4096, 64, generator=torch.Generator().manual_seed(2))
+    grads = []
+    previous = torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            t = table.clone().requires_grad_()
+            weighted_bag_sum(index, weight, t).backward(cot)
+            grads.append(t.grad)
+    finally:
+        torch.set_num_threads(previous)
+    assert torch.equal(grads[0], grads[1])
