@@ -205,6 +205,23 @@ def run_side(side: str, args, pythonpath: str, config: str) -> dict:
     return result
 
 
+def paired_speedups(new_runs: list, old_runs: list, resamples: int = 4000) -> dict:
+    """Speed-ups paired in time: per round (old worker's median step over the new worker's just before it)
+    and per batch (the same batch on both sides of a round), with a bootstrap interval of the rounds'
+    median. A shared host drifts between minutes; a round's two workers run seconds apart.
+    """
+    import numpy as np
+
+    per_round = [statistics.median(o["step_s"]) / statistics.median(n["step_s"]) for n, o in zip(new_runs, old_runs)]
+    per_batch = [ot / nt for n, o in zip(new_runs, old_runs) for nt, ot in zip(n["step_s"], o["step_s"])]
+    rng = np.random.default_rng(0)
+    draws = rng.choice(np.array(per_round), size=(resamples, len(per_round)), replace=True)
+    lo, hi = np.percentile(np.median(draws, axis=1), [2.5, 97.5])
+    return {"per_round_speedups": per_round, "per_round_median": statistics.median(per_round),
+            "per_round_ci": [float(lo), float(hi)], "per_batch_speedups": per_batch,
+            "per_batch_median": statistics.median(per_batch)}
+
+
 def cpu_model() -> str:
     """The CPU's model name from /proc/cpuinfo, else what `platform` knows."""
     try:
@@ -305,11 +322,12 @@ def main() -> int:
                          "weights_not_loaded": runs[0]["weights"]}
     same_samples = summary["new"].pop("samples") == summary["old"].pop("samples")
     speedup = summary["old"]["median_step_s"] / summary["new"]["median_step_s"]
+    rounds = paired_speedups(sides["new"], sides["old"])
     cpu = cpu_model()
     result = {"baseline": args.baseline, "config": args.config,
               "baseline_config": args.baseline_config or args.config, "batch_size": args.batch_size,
               "batches": args.batches, "threads": args.threads, "cpu": cpu, "load_before": load,
-              "load_after": os.getloadavg(), "sides": summary, "speedup": speedup,
+              "load_after": os.getloadavg(), "sides": summary, "speedup": speedup, **rounds,
               "same_samples": same_samples}
     models = (f"model `{args.config}`" if not args.baseline_config else
               f"new side's model `{args.config}`, old side's `{args.baseline_config}`")
@@ -339,6 +357,13 @@ def main() -> int:
             lines.append(f"\n{side} side: {len(missed['missing'])} tensors kept their own initial values "
                          f"(absent from the new side's state dict: {', '.join(missed['missing'][:6])}), "
                          f"{len(missed['unexpected'])} of the new side's not used.")
+    lo, hi = rounds["per_round_ci"]
+    lines += ["", f"Per round (one new and one old worker back to back, the host in one phase): "
+              f"{', '.join(f'{r:.2f}x' for r in rounds['per_round_speedups'])}; median "
+              f"**{rounds['per_round_median']:.2f}x** (95% bootstrap interval over rounds {lo:.2f}-{hi:.2f}x). "
+              f"Per batch (the same batch's step on both sides, within a round): median "
+              f"{rounds['per_batch_median']:.2f}x, range {min(rounds['per_batch_speedups']):.2f}-"
+              f"{max(rounds['per_batch_speedups']):.2f}x."]
     lines += ["", f"**Speed-up: {speedup:.2f}x** (old median / new median). Both sides' batches held "
               + ("the same samples and questions." if same_samples else
                  "**different** samples or questions (the old side's dataset draws them otherwise).")]
