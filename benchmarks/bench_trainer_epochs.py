@@ -41,16 +41,16 @@ REPO = os.path.dirname(HERE)
 
 def worker(root: str, run: str, epochs: int, threads: int, json_out: str) -> None:
     """Trains stage 2 for `epochs` epochs with the `geal` of `root`; writes its timings to json_out."""
-    import torch
-
-    torch.set_num_threads(threads)
     import geal
-    import geal.train as train
-    from geal.cli import main as cli_main
 
     found = os.path.dirname(os.path.dirname(os.path.abspath(geal.__file__)))
     if os.path.realpath(found) != os.path.realpath(root):
         raise SystemExit(f"imported geal from {found}, not from the checkout {root}")
+    import torch
+
+    torch.set_num_threads(threads)
+    import geal.train as train
+    from geal.cli import main as cli_main
 
     events: list = []  # ("load" | "val_start" | "val_end", wall, cpu)
     inside_validation = [False]
