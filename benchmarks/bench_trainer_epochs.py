@@ -130,16 +130,9 @@ def summarise(results: list) -> dict:
             "first_losses": results[0]["first_losses"]}
 
 
-def write_atomic(path: str, text: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--baseline", required=False, default="5afaa10", help="git revision of the old code")
+    parser.add_argument("--baseline", default="5afaa10", help="git revision of the old code")
     parser.add_argument("--run", default=os.path.join(REPO, "runs", "quickstart"),
                         help="a quickstart run folder: config.yaml, stage1/best.pt, feature_cache/")
     parser.add_argument("--epochs", type=int, default=3)
@@ -158,13 +151,16 @@ def main() -> int:
     if args.epochs < 2:
         parser.error("--epochs must be >= 2: the first epoch fills the caches and is reported apart")
 
+    sys.path.insert(0, HERE)
+    sys.path.insert(0, REPO)
+    from bench_train_step import baseline_tree, cpu_model
+
+    from geal.evaluate import write_results
+
     old_tree = tempfile.mkdtemp(prefix="trainer_epochs_old_")
     os.rmdir(old_tree)
-    subprocess.run(["git", "-C", REPO, "worktree", "add", "--detach", old_tree, args.baseline], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    baseline_tree(args.baseline, old_tree)  # both sides use this checkout's rasterizer build
     try:
-        shutil.rmtree(os.path.join(old_tree, "geal_splat"))  # both sides use this checkout's rasterizer build
-        os.symlink(os.path.join(REPO, "geal_splat"), os.path.join(old_tree, "geal_splat"))
         load = [os.getloadavg()[0]]
         runs = {"new": [], "old": []}
         for r in range(args.rounds):
@@ -175,9 +171,6 @@ def main() -> int:
     finally:
         subprocess.run(["git", "-C", REPO, "worktree", "remove", "--force", old_tree], check=False,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-    sys.path.insert(0, HERE)
-    from bench_train_step import cpu_model
 
     summary = {side: summarise(results) for side, results in runs.items()}
     doc = {"baseline": args.baseline, "run": os.path.abspath(args.run), "epochs": args.epochs, "rounds": args.rounds,
@@ -197,10 +190,7 @@ def main() -> int:
                      f"{', '.join(f'{v:.5f}' for v in s['first_losses'])} |")
     lines += ["", f"**Step: {o['step_wall_s'] / n['step_wall_s']:.2f}x wall, {o['step_cpu_s'] / n['step_cpu_s']:.2f}x CPU; "
               f"epoch: {o['epoch_s_after_first'] / n['epoch_s_after_first']:.2f}x** (old / new)."]
-    os.makedirs(args.out, exist_ok=True)
-    base = os.path.join(args.out, f"trainer_epochs_vs_{args.baseline}")
-    write_atomic(base + ".json", json.dumps(doc, indent=1))
-    write_atomic(base + ".md", "\n".join(lines) + "\n")
+    write_results(args.out, f"trainer_epochs_vs_{args.baseline}", doc, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

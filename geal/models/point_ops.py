@@ -90,16 +90,15 @@ class _WeightedBagSum(torch.autograd.Function):
     def forward(ctx, index: Tensor, weight: Tensor, table: Tensor) -> Tensor:
         flat = index.reshape(-1)
         ctx.save_for_backward(flat, weight.reshape(-1))
-        ctx.table_shape, ctx.lookups = table.shape, index.shape[1]
+        ctx.rows, ctx.lookups = table.shape[0], index.shape[1]
         return F.embedding_bag(index, table, mode="sum", per_sample_weights=weight)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: Tensor):
         flat, weight = ctx.saved_tensors
-        rows = ctx.table_shape[0]
         by_row, order = torch.sort(flat, stable=True)
-        counts = torch.bincount(by_row, minlength=rows)
+        counts = torch.bincount(by_row, minlength=ctx.rows)
         starts = torch.cumsum(counts, 0) - counts
         grad_table = F.embedding_bag(torch.div(order, ctx.lookups, rounding_mode="floor"), grad.contiguous(), starts,
                                      mode="sum", per_sample_weights=weight[order].to(grad.dtype))
