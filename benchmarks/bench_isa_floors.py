@@ -219,8 +219,35 @@ def round_ratios(rounds: dict, path: str, p: str) -> dict:
             "high": float(np.quantile(boot, 0.975)), "rounds": len(ratios)}
 
 
+def round_order(sides: list, r: int) -> list:
+    """The order in which round `r` times `sides`: row r of a Williams design (a Latin square in which
+    every side comes right after every other side equally often: once per n rounds for an even
+    count n of sides, once per 2n rounds for an odd count, whose second n rows are the first ones
+    reversed).
+
+    A call pays for what the call before it left: after the scalar baseline frees its buffers, glibc
+    (with its defaults) hands their pages back to the OS, and the next call faults in and zeroes fresh
+    ones (benchmarks/order_effect.py: on the Zen 5 EPYC, the GEAL batch's fwd+bwd on avx512 took up
+    to 468 ms right after the baseline against at most 297 ms right after itself). In the fixed
+    order used before, the first path (baseline) always came right after the yardstick.
+    """
+    n = len(sides)
+    first, lo, hi = [0], 1, n - 1
+    while len(first) < n:  # 0, 1, n-1, 2, n-2, ...
+        first.append(lo)
+        lo += 1
+        if len(first) < n:
+            first.append(hi)
+            hi -= 1
+    rows = n if n % 2 == 0 else 2 * n
+    i = r % rows
+    row = [sides[(j + i) % n] for j in first]
+    return row if i < n else row[::-1]
+
+
 def measure_rounds(case: Case, paths, passes, repeats: int) -> dict:
-    """{(who, pass): [times, one per round]} with who = a path name or 'scalar', interleaved round by round."""
+    """{(who, pass): [times, one per round]} with who = a path name or 'scalar', interleaved round by round
+    (in the order of round_order)."""
     import geal_splat
 
     times = {}
@@ -229,12 +256,14 @@ def measure_rounds(case: Case, paths, passes, repeats: int) -> dict:
             geal_splat.set_isa(path)
             getattr(case, f"gs_{p}")()
         getattr(case, f"base_{p}")()
-    for _ in range(repeats):
+    for r in range(repeats):
         for p in passes:
-            for path in paths:
-                geal_splat.set_isa(path)
-                times.setdefault((path, p), []).append(cpu_time(getattr(case, f"gs_{p}")))
-            times.setdefault(("scalar", p), []).append(cpu_time(getattr(case, f"base_{p}")))
+            for who in round_order([*paths, "scalar"], r):
+                if who == "scalar":
+                    times.setdefault(("scalar", p), []).append(cpu_time(getattr(case, f"base_{p}")))
+                    continue
+                geal_splat.set_isa(who)
+                times.setdefault((who, p), []).append(cpu_time(getattr(case, f"gs_{p}")))
     return times
 
 

@@ -1,5 +1,6 @@
 """benchmarks/bench_isa_floors.py: the scalar yardstick renders what geal_splat renders, and a short run
 writes its tables under the chosen name for every ISA path this CPU runs."""
+import collections
 import json
 import os
 import platform
@@ -99,6 +100,39 @@ def test_round_ratios_pair_each_round():
     rounds[("avx2", "fwd")] = [1.0, 1.5, 2.0, 3.0, 2.0]  # ratios 3, 2, 3, 2, 3
     r = bench.round_ratios(rounds, "avx2", "fwd")
     assert r["median"] == 3.0 and 2.0 <= r["low"] <= r["median"] <= r["high"] <= 3.0
+
+
+@pytest.mark.parametrize("sides", [["avx2", "scalar"], ["avx2", "avx512", "scalar"],
+                                   ["baseline", "avx2", "avx512", "scalar"]])
+def test_round_order_lets_every_side_follow_every_other(sides):
+    """No path always runs right after the scalar baseline (whose freed buffers the next call pays
+    for in page faults): within a cycle of rounds every side runs once per round, and every side
+    comes right after every other side equally often."""
+    bench = load_script("benchmarks/bench_isa_floors.py")
+    cycle = len(sides) if len(sides) % 2 == 0 else 2 * len(sides)
+    orders = [bench.round_order(sides, r) for r in range(cycle)]
+    assert all(sorted(o) == sorted(sides) for o in orders)
+    follows = collections.Counter((a, b) for o in orders for a, b in zip(o, o[1:]))
+    pairs = [(a, b) for a in sides for b in sides if a != b]
+    assert set(follows) == set(pairs)
+    assert len(set(follows[p] for p in pairs)) == 1
+    assert bench.round_order(sides, cycle) == orders[0]
+
+
+def test_order_effect_times_each_call_after_each_predecessor(capsys):
+    """benchmarks/order_effect.py times both sides after both predecessors, every round, and refuses
+    an unknown scene."""
+    probe = load_script("benchmarks/order_effect.py")
+    assert probe.main(["--scene", "b", "--rounds", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "fwd+bwd" in lines[0] and "2 rounds" in lines[0]
+    names = [line.split(" median")[0].strip() for line in lines[1:]]
+    assert sorted(names) == sorted(f"{a} after {b}" for a in ("geal_splat", "scalar") for b in ("geal_splat", "scalar"))
+    for line in lines[1:]:
+        times = [float(t) for t in line.split("rounds")[1].split()]
+        assert len(times) == 2 and all(t > 0 for t in times)
+    with pytest.raises(SystemExit):
+        probe.main(["--scene", "nope"])
 
 
 def test_floor_holds_only_when_both_figures_reach_it():
