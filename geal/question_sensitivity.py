@@ -118,6 +118,50 @@ def model_predictor(model, mode: str = "3d") -> Predictor:
     return predict
 
 
+def mask_predictor(dataset) -> Predictor:
+    """A :data:`Predictor` that answers every question with the object's own mask for its affordance.
+
+    The ceiling of both figures on ``dataset``: its own-question AUC is 100%, its correlation between
+    questions is how much the object's masks themselves overlap, and its other-question AUC how well
+    one affordance's mask finds another's part. A model's figures mean most beside these.
+
+    Args:
+        dataset: the dataset that question_sensitivity will score (its samples' clouds identify the
+            objects: a cloud is matched to its object by its exact values).
+    """
+    masks, owner = {}, {}
+    for i in range(len(dataset)):
+        sample = dataset[i]
+        key = sample["points"].numpy().tobytes()
+        if owner.setdefault(key, sample["shape_id"]) != sample["shape_id"]:
+            owner[key] = None  # two objects share one cloud: their masks cannot be told apart
+        masks[(sample["shape_id"], sample["affordance"])] = sample["mask"].float()
+
+    def predict(points, _questions, _object_classes, affordances):
+        out = []
+        for cloud, affordance in zip(points, affordances):
+            shape = owner.get(cloud.numpy().tobytes())
+            if shape is None or (shape, affordance) not in masks:
+                raise ValueError(f"mask_predictor: no mask of {affordance!r} for this cloud in the dataset it was built on")
+            out.append(masks[(shape, affordance)])
+        return torch.stack(out)
+
+    return predict
+
+
+def sensitivity_rows(results: dict) -> str:
+    """A markdown table of several ``question_sensitivity`` results, one row per name."""
+    def pct(x):
+        return "—" if x is None else f"{100 * x:.1f}"
+
+    lines = ["| predictor | median corr. between questions | min corr. | own-question AUC % | other-question AUC % | gap |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for name, r in results.items():
+        lines.append(f"| {name} | {r['median_correlation']:.3f} | {r['min_correlation']:.3f} | {pct(r['own_auc'])} | "
+                     f"{pct(r['other_auc'])} | {pct(r['own_minus_other'])} |")
+    return "\n".join(lines) + "\n"
+
+
 def sensitivity_markdown(result: dict, title: str = "Question conditioning") -> str:
     """A short markdown table of one ``question_sensitivity`` result."""
     def pct(x):

@@ -318,7 +318,7 @@ def run(args) -> int:
     from geal.data import open_dataset
     from geal.atomic import atomic_write
     from geal.evaluate import corruption_markdown, evaluate_model, results_markdown, write_results
-    from geal.question_sensitivity import sensitivity_markdown
+    from geal.question_sensitivity import sensitivity_markdown, sensitivity_rows
     from geal.train import derived_seed, ensure_synth, seed_everything, stage_dir, train_stage
 
     start, cpu_start = time.time(), time.process_time()
@@ -397,7 +397,7 @@ def run(args) -> int:
     # and whether the model reads its question at all (geal.question_sensitivity).
     from geal.baselines import fitted_baselines
     from geal.evaluate import evaluate_predictor
-    from geal.question_sensitivity import model_predictor, question_sensitivity
+    from geal.question_sensitivity import mask_predictor, model_predictor, question_sensitivity
 
     predictors = fitted_baselines(train_set)
     baselines = {name: {split: evaluate_predictor(predictor, dataset, max_samples=limit, progress=False,
@@ -405,6 +405,12 @@ def run(args) -> int:
                         for split, dataset in (("seen", seen_test), ("unseen", unseen_test)) if len(dataset)}
                  for name, predictor in predictors.items()}
     conditioning = question_sensitivity(model_predictor(model), test_all)
+    # The same figures of the masks themselves (the ceiling) and of the prior that reads the question's
+    # affordance but no shape: what the model's figures are to be read against.
+    conditioning_references = {
+        "ground truth (each question answered with its own mask)": question_sensitivity(mask_predictor(test_all),
+                                                                                          test_all),
+        "baseline: height profile prior": question_sensitivity(predictors["height_profile_prior"], test_all)}
     phase("evaluate seen / unseen", began)
 
     began = time.time()
@@ -427,6 +433,9 @@ def run(args) -> int:
         json.dump(baselines, handle, indent=2)
     with atomic_write(os.path.join(results_dir, "question_conditioning.json"), "w", encoding="utf-8") as handle:
         json.dump(conditioning, handle, indent=2)
+    with atomic_write(os.path.join(results_dir, "question_conditioning_references.json"), "w",
+                      encoding="utf-8") as handle:
+        json.dump(conditioning_references, handle, indent=2)
     pictures = []
     try:  # per-class / per-affordance / per-corruption heatmaps (geal.pictures via geal.evaluate)
         from geal.evaluate import write_corruption_picture, write_result_pictures
@@ -480,7 +489,10 @@ def run(args) -> int:
     lines += ["", "## Does it read the question?", "",
               "On the test objects that carry several affordances, the model is asked each of the object's "
               "own questions; a question-blind model gives one map per object (correlation 1, gap 0).", "",
-              sensitivity_markdown(conditioning, "Question conditioning, trained model")]
+              sensitivity_markdown(conditioning, "Question conditioning, trained model"),
+              "The same figures of the ground truth (the ceiling: its correlation is how much an object's masks "
+              "overlap) and of the height-profile prior, which knows the question's affordance but no shape:", "",
+              sensitivity_rows({"GEAL (best stage 2)": conditioning, **conditioning_references})]
     lines += ["", "![loss curves](loss_curves.png)", "", "## Predictions", "",
               "Per-point scores (viridis, 0 to 1) next to the ground truth; front (x-y) and side (z-y) projections.",
               "", "![heatmaps](heatmaps.png)", "",

@@ -10,7 +10,7 @@ from geal.baselines import (PROFILE_BINS, HeightBaseline, HeightProfilePrior, Ra
 from geal.data import open_dataset
 from geal.evaluate import evaluate_predictor
 from geal.metrics import bootstrap_ci, seed_ci
-from geal.question_sensitivity import question_sensitivity
+from geal.question_sensitivity import mask_predictor, question_sensitivity
 from training_fixtures import write_tiny_laso
 
 
@@ -84,15 +84,30 @@ def test_question_sensitivity_separates_blind_from_question_aware_predictors(fol
     assert aware["median_correlation"] < 1.0
     assert aware["own_minus_other"] > 0.0
 
-    def oracle(points, questions, classes, affordances):  # reads the answer off the test masks
-        by_key = {(s["shape_id"], s["affordance"]): s["mask"] for s in (test[i] for i in range(len(test)))}
-        shape = [s["shape_id"] for s in (test[i] for i in range(len(test)))
-                 if torch.equal(s["points"], points[0])][0]
-        return torch.stack([by_key[(shape, a)] for a in affordances])
-
-    perfect = question_sensitivity(oracle, test)
+    perfect = question_sensitivity(mask_predictor(test), test)  # reads the answer off the test masks
     assert perfect["own_auc"] == pytest.approx(1.0)
     assert perfect["own_minus_other"] > 0.2
+    # its correlation is the masks' own: every pair of an object's masks, by hand
+    samples = [test[i] for i in range(len(test))]
+    by_shape = {}
+    for s in samples:
+        by_shape.setdefault(s["shape_id"], []).append(s["mask"].double().numpy())
+    pairs = [np.corrcoef(m[a], m[b])[0, 1] for m in by_shape.values() if len(m) >= 2
+             for a in range(len(m)) for b in range(a + 1, len(m))]
+    assert perfect["median_correlation"] == pytest.approx(float(np.median(pairs)))
+
+
+def test_mask_predictor_refuses_a_cloud_or_affordance_it_has_no_mask_for(folder):
+    test = open_dataset(folder, "test", training=False)
+    predict = mask_predictor(test)
+    sample = test[0]
+    points = sample["points"][None]
+    assert torch.equal(predict(points, ["q"], [sample["object_class"]], [sample["affordance"]])[0],
+                       sample["mask"].float())
+    with pytest.raises(ValueError, match="no mask of 'fly'"):
+        predict(points, ["q"], [sample["object_class"]], ["fly"])
+    with pytest.raises(ValueError, match="no mask"):
+        predict(points + 1.0, ["q"], [sample["object_class"]], [sample["affordance"]])
 
 
 def test_question_sensitivity_needs_objects_with_several_affordances(tmp_path):

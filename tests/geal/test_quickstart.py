@@ -45,6 +45,11 @@ def test_quickstart_end_to_end_on_a_tiny_configuration(tmp_path, capsys):
     assert baselines["height"]["seen"]["num_samples"] == 2
     conditioning = json.loads((out / "results" / "question_conditioning.json").read_text())
     assert -1.0 <= conditioning["median_correlation"] <= 1.0 and conditioning["objects"] >= 1
+    references = json.loads((out / "results" / "question_conditioning_references.json").read_text())
+    truth = references["ground truth (each question answered with its own mask)"]
+    assert truth["own_auc"] == 1.0 and truth["objects"] == conditioning["objects"]
+    assert "| ground truth (each question answered with its own mask) |" in report
+    assert "| baseline: height profile prior |" in report
     for picture in ("loss_curves.png", "heatmaps.png", "corruption_curves.png"):
         assert (out / picture).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"]({picture})" in report
