@@ -407,6 +407,10 @@ def accuracy_part(args, log) -> dict:
             entry["baselines"][baseline] = row
             log(f"{name} baseline {baseline}: seen AUC {_pct(row['seen']['auc'])}, unseen AUC "
                 f"{_pct(row['unseen']['auc'])}, corrupt AUC {_pct(row['corrupt']['auc'])}")
+        # The ceiling of the question figures: every question answered with its own mask.
+        from geal.question_sensitivity import mask_predictor
+
+        entry["question_ceiling"] = question_figures(mask_predictor(test), test)
 
         for variant in args.variants:
             _label, trained_as, _changes, mode = VARIANTS[variant]
@@ -652,6 +656,8 @@ def question_markdown(accuracy: dict) -> list:
         for baseline, row in (entry.get("baselines") or {}).items():
             if "question" in row:
                 rows.append((name, BASELINE_LABELS.get(baseline, baseline), row["question"]))
+        if "question_ceiling" in entry:
+            rows.append((name, "ground truth (each question answered with its own mask)", entry["question_ceiling"]))
     if not rows:
         return []
     lines = ["", "### Question conditioning", "",
@@ -660,7 +666,8 @@ def question_markdown(accuracy: dict) -> list:
              "maps of two different questions on one object (1 = the question is ignored), and the AUC of the "
              "own question's map against that affordance's mask minus the mean AUC of the object's other "
              "questions' maps against the same mask (0 = the question is worth nothing). GEAL: the model "
-             "trained in the unseen setting, mean over seeds with the 95% Student-t CI over seeds. Issue 10's "
+             "trained in the unseen setting, mean over seeds with the 95% Student-t CI over seeds. The ground "
+             "truth's row is the ceiling (its correlation is how much an object's masks overlap). Issue 10's "
              "floor: median correlation <= 0.5 and own - other >= 10 AUC points.", "",
              "| config | model | objects | median corr. | CI seeds | own AUC % | other AUC % | own − other | CI seeds |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]

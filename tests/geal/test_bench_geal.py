@@ -101,10 +101,14 @@ def test_bench_reports_seeds_baselines_and_question_figures(bench_run):
     assert baselines["height"]["question"]["own_minus_other"] == pytest.approx(0.0, abs=1e-12)
     assert baselines["height"]["question"]["median_correlation"] == pytest.approx(1.0)
     assert baselines["height_profile_prior"]["question"]["own_minus_other"] > 0.0
+    # The ceiling: the masks themselves, on the same objects.
+    ceiling = entry["question_ceiling"]
+    assert ceiling["own_auc"] == 1.0 and ceiling["objects"] == full["question"]["objects"]
+    assert ceiling["own_minus_other"] > baselines["height_profile_prior"]["question"]["own_minus_other"]
     # The markdown carries the CIs, the baselines and the question table; the figures exist.
     text = (out / "bench_geal.md").read_text()
     for needle in ("AUC CI seeds", "aIoU CI samples", "height-profile prior", "clean ref.", "### Question conditioning",
-                   "seeds 0, 1"):
+                   "seeds 0, 1", "| ground truth (each question answered with its own mask) |"):
         assert needle in text, needle
     for name in ("bench_geal_accuracy.png", "bench_geal_corruptions.png"):
         assert (out / name).stat().st_size > 10_000
