@@ -29,7 +29,12 @@ data:
   synth_objects: 152
   synth_seed: 0
   synth_format: laso
-  max_val_samples: 16
+  # The whole validation split (33 samples) after every epoch, not 16 of them: on 16 samples the
+  # selection's AUC moved by noise and once kept epoch 9 of 24, before the model read its question
+  # (seed 2: correlation 0.694, lead 9.8; all 33 pick epoch 15: 0.510, 13.7). Over seeds 0-2 the
+  # correlation's spread shrank from 0.43-0.69 to 0.43-0.51 and the lead's from 9.8-15.5 to 13.7-15.2
+  # (benchmarks/results/quickstart_seeds_2026-12-25.md); 17 more forward passes per epoch.
+  max_val_samples: 0
   feature_cache: true
 
 stage1:
