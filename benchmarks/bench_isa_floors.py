@@ -340,16 +340,22 @@ def print_contention(c: dict) -> None:
               f"(ratio to it {r['ratio_to_control']:.2f})", flush=True)
 
 
+def use_allocator(name: str) -> None:
+    """Applies an --allocator choice (a key of ALLOCATORS) to this process: "kept" runs under
+    geal.allocator.keep_freed_memory(), "default" leaves glibc as it is."""
+    if name == "kept":
+        from geal.allocator import keep_freed_memory
+
+        if not keep_freed_memory():
+            raise SystemExit("--allocator kept needs glibc on Linux (geal.allocator.keep_freed_memory)")
+
+
 def run(args) -> dict:
     import torch
 
     import geal_splat
 
-    if args.allocator == "kept":
-        from geal.allocator import keep_freed_memory
-
-        if not keep_freed_memory():
-            raise SystemExit("--allocator kept needs glibc on Linux (geal.allocator.keep_freed_memory)")
+    use_allocator(args.allocator)
     torch.set_num_threads(1)
     paths = geal_splat.build_info()["isa_available"]
     doc = {"cpu": cpu_model(), "paths": paths, "compiled": geal_splat.build_info()["isa_compiled"],

@@ -56,11 +56,7 @@ def main(argv=None) -> int:
     scenes = {s[0]: s for s in floors.SCENES}
     if args.scene not in scenes:
         ap.error(f"--scene must be one of {sorted(scenes)}, got {args.scene!r}")
-    if args.allocator == "kept":
-        from geal.allocator import keep_freed_memory
-
-        if not keep_freed_memory():
-            raise SystemExit("--allocator kept needs glibc on Linux (geal.allocator.keep_freed_memory)")
+    floors.use_allocator(args.allocator)
     import torch
 
     import geal_splat

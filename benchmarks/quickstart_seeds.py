@@ -39,9 +39,10 @@ def run_row(folder: str) -> dict:
         with open(path, encoding="utf-8") as handle:
             return json.load(handle)
 
+    from geal.config import load as load_config
+
     seen, unseen, question = load("seen.json"), load("unseen.json"), load("question_conditioning.json")
-    with open(os.path.join(folder, "config.yaml"), encoding="utf-8") as handle:
-        seed = next((line.split(":", 1)[1].strip() for line in handle if line.startswith("seed:")), "?")
+    seed = load_config(os.path.join(folder, "config.yaml")).seed
     best_epoch = None
     epochs = os.path.join(folder, "stage2", "epochs.csv")
     if os.path.exists(epochs):
