@@ -118,6 +118,10 @@ def model_predictor(model, mode: str = "3d") -> Predictor:
     return predict
 
 
+def _pct(x) -> str:
+    return "—" if x is None else f"{100 * x:.1f}"
+
+
 def mask_predictor(dataset) -> Predictor:
     """A :data:`Predictor` that answers every question with the object's own mask for its affordance.
 
@@ -149,28 +153,15 @@ def mask_predictor(dataset) -> Predictor:
     return predict
 
 
-def sensitivity_rows(results: dict) -> str:
-    """A markdown table of several ``question_sensitivity`` results, one row per name."""
-    def pct(x):
-        return "—" if x is None else f"{100 * x:.1f}"
-
-    lines = ["| predictor | median corr. between questions | min corr. | own-question AUC % | other-question AUC % | gap |",
+def sensitivity_markdown(results: dict, title: str = "Question conditioning") -> str:
+    """A markdown table of ``question_sensitivity`` results, one row per name of ``results``; the title
+    gives the objects and pairs they were scored on (the first result's: every row uses the same)."""
+    first = next(iter(results.values()))
+    lines = [f"**{title}** ({first['objects']} objects, {first['question_pairs']} question pairs, "
+             f"{first['auc_pairs']} own/other AUC pairs)", "",
+             "| predictor | median corr. between questions | min corr. | own-question AUC % | other-question AUC % | gap |",
              "|---|---:|---:|---:|---:|---:|"]
     for name, r in results.items():
-        lines.append(f"| {name} | {r['median_correlation']:.3f} | {r['min_correlation']:.3f} | {pct(r['own_auc'])} | "
-                     f"{pct(r['other_auc'])} | {pct(r['own_minus_other'])} |")
+        lines.append(f"| {name} | {r['median_correlation']:.3f} | {r['min_correlation']:.3f} | {_pct(r['own_auc'])} | "
+                     f"{_pct(r['other_auc'])} | {_pct(r['own_minus_other'])} |")
     return "\n".join(lines) + "\n"
-
-
-def sensitivity_markdown(result: dict, title: str = "Question conditioning") -> str:
-    """A short markdown table of one ``question_sensitivity`` result."""
-    def pct(x):
-        return "—" if x is None else f"{100 * x:.1f}"
-
-    lines = [f"**{title}** ({result['objects']} objects, {result['question_pairs']} question pairs, "
-             f"{result['auc_pairs']} own/other AUC pairs)", "",
-             "| median corr. between questions | min corr. | own-question AUC % | other-question AUC % | gap |",
-             "|---:|---:|---:|---:|---:|",
-             f"| {result['median_correlation']:.3f} | {result['min_correlation']:.3f} | {pct(result['own_auc'])} | "
-             f"{pct(result['other_auc'])} | {pct(result['own_minus_other'])} |", ""]
-    return "\n".join(lines)

@@ -318,7 +318,7 @@ def run(args) -> int:
     from geal.data import open_dataset
     from geal.atomic import atomic_write
     from geal.evaluate import corruption_markdown, evaluate_model, results_markdown, write_results
-    from geal.question_sensitivity import sensitivity_markdown, sensitivity_rows
+    from geal.question_sensitivity import sensitivity_markdown
     from geal.train import derived_seed, ensure_synth, seed_everything, stage_dir, train_stage
 
     start, cpu_start = time.time(), time.process_time()
@@ -488,11 +488,11 @@ def run(args) -> int:
     lines.append(ci_row("seen", "untrained (initial weights)", baseline))
     lines += ["", "## Does it read the question?", "",
               "On the test objects that carry several affordances, the model is asked each of the object's "
-              "own questions; a question-blind model gives one map per object (correlation 1, gap 0).", "",
-              sensitivity_markdown(conditioning, "Question conditioning, trained model"),
-              "The same figures of the ground truth (the ceiling: its correlation is how much an object's masks "
-              "overlap) and of the height-profile prior, which knows the question's affordance but no shape:", "",
-              sensitivity_rows({"GEAL (best stage 2)": conditioning, **conditioning_references})]
+              "own questions; a question-blind model gives one map per object (correlation 1, gap 0). Beside the "
+              "model: the ground truth (the ceiling: its correlation is how much an object's masks overlap) and "
+              "the height-profile prior, which knows the question's affordance but no shape.", "",
+              sensitivity_markdown({"GEAL (best stage 2)": conditioning, **conditioning_references},
+                                   "Question conditioning")]
     lines += ["", "![loss curves](loss_curves.png)", "", "## Predictions", "",
               "Per-point scores (viridis, 0 to 1) next to the ground truth; front (x-y) and side (z-y) projections.",
               "", "![heatmaps](heatmaps.png)", "",
