@@ -4,7 +4,10 @@ A quickstart is one draw of geal-synth and one training (``--seed`` sets both), 
 sample of what the configuration gives. This collects several run folders' results (seen / unseen
 AUC and aIoU, the question-conditioning figures, the selected epoch) into one table, with the mean
 and a 95% Student-t interval over the runs (geal.metrics.seed_ci), and marks issue 10's question
-floors (median correlation <= 0.5, own-question lead >= 10 AUC points) per run.
+floors (median correlation <= 0.5, own-question lead >= 10 AUC points) per run. A second table sets
+each run against its own baselines (results/baselines.json: the same test samples): the model's AUC
+minus the height-profile prior's on seen pairs, and minus the height rule's and the prior's on unseen
+pairs (issue 10's unseen floors: +10 and +5 points), with the test set sizes and the run's wall time.
 
     for s in 0 1 2; do geal quickstart --out runs/qs$s --seed $s; done
     python benchmarks/quickstart_seeds.py runs/qs0 runs/qs1 runs/qs2 [--label "shipped config"] [--out FILE.md]
@@ -42,6 +45,11 @@ def run_row(folder: str) -> dict:
     from geal.config import load as load_config
 
     seen, unseen, question = load("seen.json"), load("unseen.json"), load("question_conditioning.json")
+    baselines, timings = load("baselines.json") or {}, load("timings.json") or {}
+
+    def baseline_auc(name, split):
+        entry = baselines.get(name, {}).get(split)
+        return entry["overall"]["auc"] if entry else None
     seed = load_config(os.path.join(folder, "config.yaml")).seed
     best_epoch = None
     epochs = os.path.join(folder, "stage2", "epochs.csv")
@@ -53,12 +61,57 @@ def run_row(folder: str) -> dict:
             "seen_auc": seen["overall"]["auc"], "seen_aiou": seen["overall"]["aiou"],
             "unseen_auc": unseen["overall"]["auc"] if unseen else None,
             "unseen_aiou": unseen["overall"]["aiou"] if unseen else None,
-            "correlation": question["median_correlation"], "lead": question["own_minus_other"]}
+            "correlation": question["median_correlation"], "lead": question["own_minus_other"],
+            "seen_samples": seen["overall"].get("count"), "unseen_samples": unseen["overall"].get("count") if unseen else None,
+            "prior_seen_auc": baseline_auc("height_profile_prior", "seen"),
+            "height_unseen_auc": baseline_auc("height", "unseen"),
+            "prior_unseen_auc": baseline_auc("height_profile_prior", "unseen"),
+            "wall_min": timings["total"] / 60 if "total" in timings else None}
+
+
+def _difference(a, b):
+    return None if a is None or b is None else a - b
+
+
+def _mean_cell(values: list, scale: float, fmt: str) -> str:
+    from geal.metrics import seed_ci
+
+    ci = seed_ci([v for v in values if v is not None])
+    if ci["mean"] is None:
+        return "—"
+    if ci["low"] is None:
+        return f"{scale * ci['mean']:{fmt}}"
+    return f"{scale * ci['mean']:{fmt}} ({scale * ci['low']:{fmt}}–{scale * ci['high']:{fmt}})"
+
+
+def baselines_markdown(rows: list) -> str:
+    """Each run against its own baselines on the same test samples (AUC points), with the set sizes."""
+    def cell(x, fmt="+.1f", scale=100):
+        return "—" if x is None else f"{scale * x:{fmt}}"
+
+    lines = ["| seed | seen / unseen samples | prior, seen AUC % | model − prior, seen | height, unseen AUC % | "
+             "model − height, unseen | model − prior, unseen | wall min |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    diffs = {"seen_prior": [], "unseen_height": [], "unseen_prior": []}
+    for r in rows:
+        d = {"seen_prior": _difference(r["seen_auc"], r["prior_seen_auc"]),
+             "unseen_height": _difference(r["unseen_auc"], r["height_unseen_auc"]),
+             "unseen_prior": _difference(r["unseen_auc"], r["prior_unseen_auc"])}
+        for key, value in d.items():
+            diffs[key].append(value)
+        samples = f"{r['seen_samples'] if r['seen_samples'] is not None else '—'} / " \
+                  f"{r['unseen_samples'] if r['unseen_samples'] is not None else '—'}"
+        lines.append(f"| {r['seed']} | {samples} | {cell(r['prior_seen_auc'], '.1f')} | {cell(d['seen_prior'])} | "
+                     f"{cell(r['height_unseen_auc'], '.1f')} | {cell(d['unseen_height'])} | {cell(d['unseen_prior'])} | "
+                     f"{cell(r['wall_min'], '.1f', 1)} |")
+    lines.append("| mean (95% CI over runs) | | | " + " | | ".join(
+        [_mean_cell(diffs["seen_prior"], 100, "+.1f"),
+         " | ".join([_mean_cell(diffs["unseen_height"], 100, "+.1f"), _mean_cell(diffs["unseen_prior"], 100, "+.1f")])])
+        + " | |")
+    return "\n".join(lines) + "\n"
 
 
 def markdown(rows: list, label: str) -> str:
-    from geal.metrics import seed_ci
-
     def pct(x):
         return "—" if x is None else f"{100 * x:.1f}"
 
@@ -70,19 +123,12 @@ def markdown(rows: list, label: str) -> str:
         lines.append(f"| {r['seed']} | {r['best_epoch'] or '—'} | {pct(r['seen_auc'])} | {pct(r['seen_aiou'])} | "
                      f"{pct(r['unseen_auc'])} | {pct(r['unseen_aiou'])} | {r['correlation']:.3f} | {pct(r['lead'])} | "
                      f"{'hold' if holds else '**miss**'} |")
-    cells = []
-    for key, as_pct in (("seen_auc", True), ("seen_aiou", True), ("unseen_auc", True), ("unseen_aiou", True),
-                        ("correlation", False), ("lead", True)):
-        values = [r[key] for r in rows if r[key] is not None]
-        ci = seed_ci(values)
-        scale, fmt = (100, ".1f") if as_pct else (1, ".3f")
-        if ci["mean"] is None:
-            cells.append("—")
-        elif ci["low"] is None:
-            cells.append(f"{scale * ci['mean']:{fmt}}")
-        else:
-            cells.append(f"{scale * ci['mean']:{fmt}} ({scale * ci['low']:{fmt}}–{scale * ci['high']:{fmt}})")
+    cells = [_mean_cell([r[key] for r in rows], 100 if as_pct else 1, ".1f" if as_pct else ".3f")
+             for key, as_pct in (("seen_auc", True), ("seen_aiou", True), ("unseen_auc", True), ("unseen_aiou", True),
+                                 ("correlation", False), ("lead", True))]
     lines.append("| mean (95% CI over runs) | | " + " | ".join(cells) + " | |")
+    if any(r["prior_seen_auc"] is not None or r["height_unseen_auc"] is not None for r in rows):
+        lines += ["", "Against the run's own baselines (AUC points, the same test samples):", "", baselines_markdown(rows).rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 
