@@ -17,10 +17,10 @@ DEFAULT_OUT = "runs/quickstart"
 DESCRIPTION = """\
 Run GEAL end to end on generated data: generate geal-synth, train stage 1 and stage 2 (quickstart
 configuration), evaluate seen / unseen / the corruption suite, and write a report folder
-(report.md, loss_curves.png, heatmaps.png, results/*.json). About 9 minutes on 2 quiet CPU cores
-(8.8 min measured on 2 threads, nothing else running) and about 22 when other jobs keep the machine busy
-(22.4 min measured on 2 threads at load 2-4); README states the machines and loads. Rerunning with the same
---out reuses finished steps (data, suite) and resumes training.
+(report.md, loss_curves.png, heatmaps.png, results/*.json). About 12 minutes on 2 quiet CPU cores
+(7.6 min measured on 2 threads of a Zen 5 EPYC, nothing else running; older CPUs take up to 1.6x that) and
+about 30 when other jobs keep the machine busy; README states the machines, the loads and which figures are
+scaled. Rerunning with the same --out reuses finished steps (data, suite) and resumes training.
 """
 
 

@@ -23,22 +23,29 @@ model:
 data:
   root: null
   setting: seen
-  # 6-7 instances of each of the 23 geal-synth classes. Data was what the model lacked: the 3D-only model
-  # on 152 objects (24 epochs) reads its question (correlation -0.01, own-question lead +29) and beats
-  # the height-profile prior (test AUC 78.6 vs 76.6); on 76 objects (36 epochs) it reached 67.6 vs 72.9.
-  synth_objects: 152
+  # 19-20 instances of each of the 23 geal-synth classes, seen for 8 stage-2 epochs: 495 steps against 438
+  # for 152 objects over 24 epochs (+13%; batches of whole objects leave some part-full), on three times the
+  # shapes. Over seeds 0-2 (2026-12-25, Zen 5 EPYC) that took
+  # the median correlation between an object's questions from 0.460 (0.35-0.57) to 0.231 (0.22-0.24) and
+  # the own-question lead from 14.3 to 17.1, seen AUC from 81.5 to 83.8 and aIoU from 33.2 to 38.8; the
+  # model's seen AUC over the height-profile prior's from +0.5 (-4.2 to +5.2) to +3.7 (+2.3 to +5.0). The
+  # held-out pairs stay where they were (53.5 -> 54.5, the height rule 62.2). It triples the test sets
+  # (132 seen, 100 unseen samples) and costs 1.5-3 more minutes: stage 1 computes the backbone features of
+  # every object, and the suite scores 2.4x the corrupted samples
+  # (benchmarks/results/quickstart_objects_2026-12-25.md). Data was what the model lacked before too: on
+  # 76 objects the 3D-only model stayed under the prior, on 152 it beat it.
+  synth_objects: 456
   synth_seed: 0
   synth_format: laso
-  # The whole validation split (33 samples) after every epoch, not 16 of them: on 16 samples the
-  # selection's AUC moved by noise and once kept epoch 9 of 24, before the model read its question
-  # (seed 2: correlation 0.694, lead 9.8; all 33 pick epoch 15: 0.510, 13.7). Over seeds 0-2 the
-  # correlation's spread shrank from 0.43-0.69 to 0.43-0.51 and the lead's from 9.8-15.5 to 13.7-15.2
-  # (benchmarks/results/quickstart_seeds_2026-12-25.md); 17 more forward passes per epoch.
+  # The whole validation split (66 samples) after every epoch, not a part of it: at 152 objects, on 16 of
+  # 33 samples the selection's AUC moved by noise and once kept epoch 9 of 24, before the model read its
+  # question (seed 2: correlation 0.694, lead 9.8; all 33 picked epoch 15: 0.510, 13.7;
+  # benchmarks/results/quickstart_seeds_2026-12-25.md).
   max_val_samples: 0
   feature_cache: true
 
 stage1:
-  epochs: 3
+  epochs: 1                   # one pass over 456 objects: the steps of 3 over 152
   batch_size: 4
   lr: 5.0e-4
   weight_decay: 1.0e-3
@@ -58,9 +65,9 @@ stage2:
   # between an object's questions 0.965 vs 0.943; benchmarks/results/question_conditioning_diagnosis.md).
   # Batches of whole objects (every question of a cloud side by side), 8 samples. Reading the question
   # takes steps: at 120 every variant was still close to question-blind on turned objects, at 360-800
-  # the maps of an object's questions separate (the diagnosis above). 24 epochs of 152 objects' unseen-
-  # setting training split are about 400 steps.
-  epochs: 24
+  # the maps of an object's questions separate (the diagnosis above). 8 epochs of 456 objects' unseen-
+  # setting training split are 495 steps (stage 1: one epoch, 114 steps of 4).
+  epochs: 8
   batch_size: 8
   group_by_object: true
   lr: 1.0e-4
