@@ -3,8 +3,9 @@
 Times geal_splat's fwd+bwd of one bench_isa_floors scene with the pool on and off, alternating round by
 round (1 thread, thread CPU time). Each timed call follows an untimed one with the same setting, so an
 "on" call finds the blocks its predecessor freed and an "off" call faults in fresh memory, as every
-call of its kind would. The scalar baseline is timed too, as the yardstick both settings are read
-against (it allocates its outputs with numpy on every call).
+call of its kind would. The scalar baseline is timed after each setting too, as the yardstick both are
+read against (it allocates its outputs with numpy on every call, and a pool holding memory could
+change what that costs).
 
     python benchmarks/memory_pool_effect.py [--scene a] [--rounds 7] [--isa avx512] [--allocator kept]
 
@@ -22,18 +23,20 @@ sys.path.insert(0, HERE)
 
 
 def measure(case, rounds: int, pool_bytes: int) -> dict:
-    """{'pool on' | 'pool off' | 'scalar': [seconds per round]}."""
+    """{'pool on' | 'pool off' | 'scalar, pool on' | 'scalar, pool off': [seconds per round]}: the
+    baseline is timed after each setting's calls too, since a pool that holds memory could change what
+    the baseline's own fresh allocations cost."""
     import geal_splat
     from bench_isa_floors import cpu_time
 
-    out = {"pool on": [], "pool off": [], "scalar": []}
+    out = {"pool on": [], "pool off": [], "scalar, pool on": [], "scalar, pool off": []}
     try:
         for _ in range(rounds):
             for name, cap in (("pool on", pool_bytes), ("pool off", 0)):
                 geal_splat._C.configure_memory_pool(-1, cap)
                 case.gs_fwdbwd()  # fills the pool (on) or leaves it empty (off) as the timed call's predecessor
                 out[name].append(cpu_time(case.gs_fwdbwd))
-            out["scalar"].append(cpu_time(case.base_fwdbwd))
+                out[f"scalar, {name}"].append(cpu_time(case.base_fwdbwd))
     finally:
         geal_splat._C.configure_memory_pool(-1, pool_bytes)
     return out
@@ -69,13 +72,14 @@ def main(argv=None) -> int:
     print(f"scene {args.scene}, path {geal_splat.current_isa()}, {floors.cpu_model()}, {args.rounds} rounds, "
           f"allocator {args.allocator}, pool limit {pool_bytes >> 20} MB")
     for name, values in times.items():
-        print(f"  {name:9s} median {statistics.median(values) * 1e3:8.1f} ms   rounds "
+        print(f"  {name:16s} median {statistics.median(values) * 1e3:8.1f} ms   rounds "
               + " ".join(f"{v * 1e3:.1f}" for v in values))
     ratios = [off / on for on, off in zip(times["pool on"], times["pool off"])]
     print(f"  off / on per round: {' '.join(f'{r:.3f}' for r in ratios)}; median {statistics.median(ratios):.3f}")
-    scalar = statistics.median(times["scalar"])
-    print(f"  scalar baseline / geal_splat: pool on {scalar / statistics.median(times['pool on']):.2f}x, "
-          f"pool off {scalar / statistics.median(times['pool off']):.2f}x")
+    ratio = {name: statistics.median(times[f"scalar, {name}"]) / statistics.median(times[name])
+             for name in ("pool on", "pool off")}
+    print(f"  scalar baseline / geal_splat, each after the same setting: pool on {ratio['pool on']:.2f}x, "
+          f"pool off {ratio['pool off']:.2f}x")
     return 0
 
 

@@ -152,7 +152,7 @@ def test_memory_pool_effect_times_both_settings_and_restores_the_pool(capsys):
         geal_splat._C.configure_memory_pool(*before)
     lines = capsys.readouterr().out.splitlines()
     assert "2 rounds" in lines[0]
-    for name in ("pool on", "pool off", "scalar"):
+    for name in ("pool on", "pool off", "scalar, pool on", "scalar, pool off"):
         line = next(l for l in lines if l.strip().startswith(name))
         times = [float(t) for t in line.split("rounds")[1].split()]
         assert len(times) == 2 and all(t > 0 for t in times)
