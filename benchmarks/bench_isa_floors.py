@@ -350,25 +350,12 @@ def use_allocator(name: str) -> None:
             raise SystemExit("--allocator kept needs glibc on Linux (geal.allocator.keep_freed_memory)")
 
 
-POOLS = {"on": "on (geal_splat's default: freed large outputs reused, csrc/large_alloc.h)",
-         "off": "off (every large output in fresh memory, as GEAL_SPLAT_POOL_MB=0)"}
-
-
-def use_pool(name: str) -> None:
-    """Applies a --pool choice (a key of POOLS): "off" stops geal_splat keeping freed large outputs."""
-    import geal_splat
-
-    if name == "off":
-        geal_splat._C.configure_memory_pool(-1, 0)
-
-
 def run(args) -> dict:
     import torch
 
     import geal_splat
 
     use_allocator(args.allocator)
-    use_pool(args.pool)
     torch.set_num_threads(1)
     paths = geal_splat.build_info()["isa_available"]
     doc = {"cpu": cpu_model(), "paths": paths, "compiled": geal_splat.build_info()["isa_compiled"],
@@ -376,8 +363,7 @@ def run(args) -> dict:
            "loadavg_start": os.getloadavg(), "repeats": args.repeats, "timing": "median thread CPU time, 1 thread",
            "baseline": "benchmarks/scalar_baseline (g++ -O3 -march=native, one thread, per-pixel depth-sorted "
                        "lists, no tiles, no explicit SIMD; handed the projected 2D Gaussians)",
-           "allocator": ALLOCATORS[args.allocator], "pool": POOLS[args.pool], "scenes": [], "channels": [],
-           "contention": None}
+           "allocator": ALLOCATORS[args.allocator], "scenes": [], "channels": [], "contention": None}
     if args.contention_only:
         case = Case(build_scene(SCENES[0][2]), "RGB")
         doc["contention"] = contention(case, paths, args.contention_repeats)
@@ -423,9 +409,7 @@ def markdown(doc: dict) -> str:
            f"torch {doc['torch']}; {doc['timing']}, {doc['repeats']} interleaved rounds; 1-minute load average "
            f"{doc['loadavg_start'][0]:.1f} at the start, {doc['loadavg_end'][0]:.1f} at the end.", "",
            f"Baseline: {doc['baseline']}.", "",
-           f"Allocator (both sides, one process): {doc.get('allocator', ALLOCATORS['default'])}. geal_splat's pool of "
-           f"large outputs: {doc.get('pool', 'not in this build')} (the scalar baseline allocates its outputs with "
-           f"numpy on every call).", "",
+           f"Allocator (both sides, one process): {doc.get('allocator', ALLOCATORS['default'])}.", "",
            "*speed-up*: the baseline's median over the path's median. *per round*: the median of "
            "each round's own ratio, with its 95% bootstrap interval over the rounds; a round's two times are "
            "milliseconds apart, so it is the figure a drift of the machine's speed between minutes moves least. "
@@ -485,8 +469,6 @@ def main(argv=None) -> int:
     ap.add_argument("--contention-repeats", type=int, default=21, help="rounds of the contention measurement")
     ap.add_argument("--allocator", choices=sorted(ALLOCATORS), default="default",
                     help="glibc as it is, or kept: geal.allocator.keep_freed_memory() as GEAL's trainer runs")
-    ap.add_argument("--pool", choices=sorted(POOLS), default="on",
-                    help="geal_splat's pool of large outputs: on (the default build's behaviour) or off")
     ap.add_argument("--name", default="isa_floors",
                     help="stem of the files written (e.g. isa_floors_epyc_zen3 to keep one CPU's run beside another's)")
     args = ap.parse_args(argv)

@@ -8,7 +8,6 @@
 
 #include "checks.h"
 #include "isa_dispatch.h"
-#include "large_alloc.h"
 #include "visibility.h"
 
 TORCH_LIBRARY(geal_splat, m) {
@@ -110,13 +109,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
         "tolerance, or -1.");
   m.def("visible_radii", &geal_splat::visible_radii,
         "(visible, radii zeroed where not visible, their per-pair maximum, all visible) from int32 radii [..., 2].");
-  m.def("release_cached_memory", &geal_splat::release_cached_memory,
-        "Frees the large output blocks the pool keeps for reuse (csrc/large_alloc.h); returns the bytes freed.");
-  m.def("cached_memory_bytes", &geal_splat::cached_memory_bytes, "Bytes of freed large output blocks kept for reuse.");
-  m.def("configure_memory_pool", &geal_splat::configure_memory_pool, pybind11::arg("min_bytes") = -1,
-        pybind11::arg("max_cached_bytes") = -1,
-        "Sets the pool's smallest pooled request and its cache limit in bytes (negative: unchanged); returns the "
-        "previous (min_bytes, max_cached_bytes).");
   m.attr("COVARIANCE_TOLERANCE") = geal_splat::kCovarianceTolerance;
   m.attr("MAX_OUTPUT_ELEMENTS") = geal_splat::kMaxOutputElements;
 }

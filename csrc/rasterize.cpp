@@ -166,8 +166,8 @@ RasterizeOutputs rasterize_to_pixels(const at::Tensor& means2d, const at::Tensor
                                             topk > 0 ? topk_weights.data_ptr<scalar_t>() : nullptr, at_parallel_for(),
                                             log.get());
     if (log && !log->overflowed()) {
-      hit_pixels = empty_large({log->total()}, opts.dtype(at::kShort));
-      hit_values = empty_large({2, log->total()}, opts);
+      hit_pixels = at::empty({log->total()}, opts.dtype(at::kShort));
+      hit_values = at::empty({2, log->total()}, opts);
       log->write(hit_pixels.data_ptr<int16_t>(), hit_values.data_ptr<scalar_t>(),
                  hit_values.data_ptr<scalar_t>() + log->total(), AtParallelFor{});
     } else if (log) {

@@ -42,25 +42,8 @@ def current_isa() -> str:
     return _C.current_isa()
 
 
-def empty_cache() -> int:
-    """Free the large output blocks kept for reuse; return how many bytes that freed.
-
-    Renders, their top-K lists and hit logs of 16 MiB or more come from a pool: when their last
-    tensor is freed, the block waits for the next output of about its size, which then skips the
-    page faults and the kernel's zeroing of fresh memory (csrc/large_alloc.h). The pool keeps at
-    most ``GEAL_SPLAT_POOL_MB`` MB (read at import; 1024 by default, 0 turns it off).
-    """
-    return int(_C.release_cached_memory())
-
-
-def cached_memory() -> int:
-    """Return the bytes of freed large output blocks the pool keeps for reuse (see :func:`empty_cache`)."""
-    return int(_C.cached_memory_bytes())
-
-
-# The path is chosen now, and the pool's size read, so that a bad GEAL_SPLAT_ISA or GEAL_SPLAT_POOL_MB
-# fails the import with its reason instead of the first render.
+# The path is chosen now, so that a bad GEAL_SPLAT_ISA fails the import with its reason instead of
+# the first render.
 current_isa()
-cached_memory()
 
-__all__ = ["build_info", "cached_memory", "current_isa", "empty_cache", "rasterization", "set_isa"]
+__all__ = ["build_info", "current_isa", "rasterization", "set_isa"]

@@ -73,22 +73,19 @@ def test_short_run_writes_named_tables_for_every_path(tmp_path):
     md = (tmp_path / "floors_test.md").read_text()
     assert "ratio to control" in md and doc["cpu"] in md
     assert doc["allocator"] == "glibc's defaults" and "Allocator (both sides, one process): glibc's defaults" in md
-    assert doc["pool"].startswith("on") and "pool of large outputs: on" in md
     assert not any(".tmp" in name for name in os.listdir(tmp_path))
 
 
 @pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
 def test_kept_allocator_run_says_so(tmp_path):
-    """--allocator kept applies the trainer's glibc settings in its own process and records them, and
-    --pool off likewise turns geal_splat's pool off (in a subprocess: mallopt and the pool setting would
-    stay in force for the rest of this test session)."""
+    """--allocator kept applies the trainer's glibc settings in its own process and records them (in a
+    subprocess: mallopt would stay in force for the rest of this test session)."""
     script = os.path.join(REPO, "benchmarks", "bench_isa_floors.py")
     subprocess.run([sys.executable, script, "--quick", "--repeats", "1", "--contention-repeats", "1", "--out",
-                    str(tmp_path), "--name", "kept_test", "--allocator", "kept", "--pool", "off"], check=True, capture_output=True,
+                    str(tmp_path), "--name", "kept_test", "--allocator", "kept"], check=True, capture_output=True,
                    env=dict(os.environ, PYTHONPATH=REPO), timeout=600)
     doc = json.loads((tmp_path / "kept_test.json").read_text())
     assert doc["allocator"].startswith("geal.allocator.keep_freed_memory()")
-    assert doc["pool"].startswith("off")
     assert all(r["speedup"] > 0 for s in doc["scenes"] for r in s["rows"])
     assert not any(".tmp" in name for name in os.listdir(tmp_path))
 
@@ -136,30 +133,6 @@ def test_order_effect_times_each_call_after_each_predecessor(capsys):
         assert len(times) == 2 and all(t > 0 for t in times)
     with pytest.raises(SystemExit):
         probe.main(["--scene", "nope"])
-
-
-def test_memory_pool_effect_times_both_settings_and_restores_the_pool(capsys):
-    """benchmarks/memory_pool_effect.py times the pool on and off every round, leaves the pool's
-    limit as it found it, and refuses an unknown scene or a round count below 1."""
-    probe = load_script("benchmarks/memory_pool_effect.py")
-    before = geal_splat._C.configure_memory_pool(-1, -1)
-    # (b)'s outputs are small: through the pool only with its minimum lowered.
-    geal_splat._C.configure_memory_pool(1, -1)
-    try:
-        assert probe.main(["--scene", "b", "--rounds", "2"]) == 0
-        assert geal_splat._C.configure_memory_pool(-1, -1) == (1, before[1])
-    finally:
-        geal_splat._C.configure_memory_pool(*before)
-    lines = capsys.readouterr().out.splitlines()
-    assert "2 rounds" in lines[0]
-    for name in ("pool on", "pool off", "scalar, pool on", "scalar, pool off"):
-        line = next(l for l in lines if l.strip().startswith(name))
-        times = [float(t) for t in line.split("rounds")[1].split()]
-        assert len(times) == 2 and all(t > 0 for t in times)
-    assert any("off / on per round" in l for l in lines)
-    for bad in (["--scene", "nope"], ["--rounds", "0"]):
-        with pytest.raises(SystemExit):
-            probe.main(bad)
 
 
 def test_floor_holds_only_when_both_figures_reach_it():
