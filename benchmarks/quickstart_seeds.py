@@ -89,25 +89,20 @@ def baselines_markdown(rows: list) -> str:
     def cell(x, fmt="+.1f", scale=100):
         return "—" if x is None else f"{scale * x:{fmt}}"
 
+    def count(n):
+        return "—" if n is None else str(n)
+
     lines = ["| seed | seen / unseen samples | prior, seen AUC % | model − prior, seen | height, unseen AUC % | "
              "model − height, unseen | model − prior, unseen | wall min |",
              "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    diffs = {"seen_prior": [], "unseen_height": [], "unseen_prior": []}
-    for r in rows:
-        d = {"seen_prior": _difference(r["seen_auc"], r["prior_seen_auc"]),
-             "unseen_height": _difference(r["unseen_auc"], r["height_unseen_auc"]),
-             "unseen_prior": _difference(r["unseen_auc"], r["prior_unseen_auc"])}
-        for key, value in d.items():
-            diffs[key].append(value)
-        samples = f"{r['seen_samples'] if r['seen_samples'] is not None else '—'} / " \
-                  f"{r['unseen_samples'] if r['unseen_samples'] is not None else '—'}"
-        lines.append(f"| {r['seed']} | {samples} | {cell(r['prior_seen_auc'], '.1f')} | {cell(d['seen_prior'])} | "
-                     f"{cell(r['height_unseen_auc'], '.1f')} | {cell(d['unseen_height'])} | {cell(d['unseen_prior'])} | "
-                     f"{cell(r['wall_min'], '.1f', 1)} |")
-    lines.append("| mean (95% CI over runs) | | | " + " | | ".join(
-        [_mean_cell(diffs["seen_prior"], 100, "+.1f"),
-         " | ".join([_mean_cell(diffs["unseen_height"], 100, "+.1f"), _mean_cell(diffs["unseen_prior"], 100, "+.1f")])])
-        + " | |")
+    diffs = [(_difference(r["seen_auc"], r["prior_seen_auc"]), _difference(r["unseen_auc"], r["height_unseen_auc"]),
+              _difference(r["unseen_auc"], r["prior_unseen_auc"])) for r in rows]
+    for r, (seen_prior, unseen_height, unseen_prior) in zip(rows, diffs):
+        lines.append(f"| {r['seed']} | {count(r['seen_samples'])} / {count(r['unseen_samples'])} | "
+                     f"{cell(r['prior_seen_auc'], '.1f')} | {cell(seen_prior)} | {cell(r['height_unseen_auc'], '.1f')} | "
+                     f"{cell(unseen_height)} | {cell(unseen_prior)} | {cell(r['wall_min'], '.1f', 1)} |")
+    seen_prior, unseen_height, unseen_prior = (_mean_cell(list(column), 100, "+.1f") for column in zip(*diffs))
+    lines.append(f"| mean (95% CI over runs) | | | {seen_prior} | | {unseen_height} | {unseen_prior} | |")
     return "\n".join(lines) + "\n"
 
 
