@@ -25,8 +25,8 @@ data:
   setting: seen
   # 19-20 instances of each of the 23 geal-synth classes, seen for 8 stage-2 epochs: 495 steps against 438
   # for 152 objects over 24 epochs (+13%; batches of whole objects leave some part-full), on three times the
-  # shapes. Over seeds 0-2 (2026-12-25, Zen 5 EPYC) that took
-  # the median correlation between an object's questions from 0.460 (0.35-0.57) to 0.231 (0.22-0.24) and
+  # shapes. Over seeds 0-2 (2026-12-25, Zen 5 EPYC) that took the median correlation between an object's
+  # questions from 0.460 (0.35-0.57) to 0.231 (0.22-0.24) and
   # the own-question lead from 14.3 to 17.1, seen AUC from 81.5 to 83.8 and aIoU from 33.2 to 38.8; the
   # model's seen AUC over the height-profile prior's from +0.5 (-4.2 to +5.2) to +3.7 (+2.3 to +5.0). The
   # held-out pairs stay where they were (53.5 -> 54.5, the height rule 62.2). It triples the test sets
@@ -45,7 +45,7 @@ data:
   feature_cache: true
 
 stage1:
-  epochs: 1                   # one pass over 456 objects: the steps of 3 over 152
+  epochs: 1                   # one pass over 456 objects: 114 steps, against 99 for 3 passes over 152
   batch_size: 4
   lr: 5.0e-4
   weight_decay: 1.0e-3
