@@ -150,7 +150,11 @@ struct BackwardScratch {
   std::vector<int32_t> knum;    // [list size] its real hits (the rest up to the next start is padding)
   std::vector<T> vcol, gc;
   std::vector<int64_t> pix;
-  std::vector<double> suffix, accd;  // suffix has one more slot, kPadPixel<TS>, that stays 0
+  std::vector<double> suffix;  // one more slot, kPadPixel<TS>, that stays 0
+  // The expected depth's sum per pixel, w_i z_i added in T in blend order as the forward adds them
+  // (it was a double sum: 3% of the GEAL batch's backward in a scalar loop after each blend); the
+  // replay's row sink (ExpectedDepthRows) updates whole row vectors of it.
+  std::vector<T, AlignedAllocator<T>> accd;
   // gdep and planar (small D: the tile's colour cotangents, [D, TS * TS + 1]) have the padding slot
   // too, 0; pix's padding slot is pixel 0 of the image (a valid row; a no-op hit has zero weight).
   // Out-of-image pixels are never read.
@@ -301,6 +305,45 @@ struct SmallChannelTerm {
   }
 };
 
+// dL/dw_i for wide (run-time) channel counts with a depth channel: the channels' part gc[h] from
+// wide_channel_terms plus g_depth_p z_i, and the depth gradient sum_p w_i g_depth_p lane-wise, as
+// SmallChannelTerm does it for D <= 4. (A scalar loop over the hits before the geometry carried
+// its one sum from hit to hit, an FMA's latency per hit: perf put 17% of the GEAL batch's
+// backward tile on `avx2` there.) Padding hits read gdep's padding slot, 0, with zero weight.
+template <typename T>
+struct WideDepthTerm {
+  using LT = Lanes<T, kGeomLanes<T>>;
+  using V = typename LT::V;
+  const typename HitArrays<T>::Index* p;  // the Gaussian's hit pixels
+  const T* gc;                            // [padded] the channels' part of dL/dw per hit
+  const T* gdep;                          // [TS * TS + 1] depth cotangents
+  T z;
+  V vz = LT::broadcast(T(0));
+  V operator()(int64_t h, V w) {
+    const V gz = gather<T, kGeomLanes<T>>(gdep, p + h);
+    vz += w * gz;
+    return LT::load(gc + h) + gz * z;
+  }
+};
+
+// The backward's replay row sink for the expected depth: w_i z_i added to a planar row of per-pixel
+// sums ([TS * TS]) per row vector of the blend, as the forward's RowAccumulator adds its depth
+// channel (w is 0 in lanes without a hit, which leaves a sum as it is). The same adds in the same
+// order per pixel as the scalar loop of the log way (close_group), so both ways keep giving the
+// same bits (test_ops.py checks them against each other at 64 channels + ED).
+template <typename T, int TS>
+struct ExpectedDepthRows {
+  bool compact = true;  // the replay still wants the hits
+  T* accd;
+  T z;
+  template <typename V>
+  void row(int64_t ly, int64_t x, V w) const {
+    using L = Lanes<T, int(sizeof(V) / sizeof(T))>;
+    T* base = accd + ly * TS + x;
+    L::store(base, L::load(base) + w * z);
+  }
+};
+
 // Channel vectors per register block of the wide pass (wide_channel_terms): its accumulators, one
 // cotangent vector and the partial dot product stay in registers. 8 of AVX-512's 32; 4 with the 16
 // of AVX2 and SSE2, where 8 accumulators spilled (check_stack_traffic.py: 21 stack accesses in the
@@ -311,7 +354,9 @@ constexpr int kWideBlockVectors = GEAL_SPLAT_ISA_LEVEL == 3 ? 8 : 4;
 // product of the pixel's cotangents with the colour (continuing `part` from the previous block when
 // `carry`), and the colour gradient sum_h w_h g_p in NB register accumulators stored to vcol at the
 // end. The same operations in the same order as the per-hit loop it replaced (channels_dot_axpy),
-// so the same bits; the colour gradient no longer goes through memory on every hit.
+// so the same bits; the colour gradient no longer goes through memory on every hit. (Summing the
+// last block's dot products eight hits at a time from `partial`, with hadd, instead of one
+// horizontal sum per hit was 2-5% slower on the GEAL batch's backward: 2026-12-25, Zen 5 EPYC.)
 template <typename T, int NB, typename Index>
 inline void wide_channel_block(const Index* hp, const T* gauss, const T* trans, int64_t nh, T opk, const T* v_out,
                                const int64_t* pix, int64_t Dout, int64_t d0, const T* __restrict ck,
@@ -560,7 +605,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     std::copy(v_alpha + row0, v_alpha + row0 + tw, s.va.data() + p0);
     if (bg_or_wide)
       for (int64_t lx = 0; lx < tw; ++lx) s.pix[p0 + lx] = row0 + lx;
-    if (expected_depth) std::fill(s.accd.data() + p0, s.accd.data() + p0 + tw, 0.0);
+    if (expected_depth) std::fill(s.accd.data() + p0, s.accd.data() + p0 + TS, T(0));  // the sink's whole rows
     if (depth)
       for (int64_t lx = 0; lx < tw; ++lx) s.gdep[p0 + lx] = g_row[lx * Dout + D];
     if constexpr (kD > 0) {
@@ -585,12 +630,12 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
   s.kstart.assign(g.size + 1, 0);
   s.knum.assign(g.size, 0);
   int64_t used = 0;
-  auto close_group = [&](int64_t k, const HitArrays<T>& hits, int64_t nh) {
-    if (depth && a.expected_depth) {
+  auto close_group = [&](int64_t k, const HitArrays<T>& hits, int64_t nh, bool depth_summed) {
+    if (expected_depth && !depth_summed) {
       const T opk = g.op[k], zk = g.z[k];
       for (int64_t h = 0; h < nh; ++h) {
         const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
-        s.accd[hits.p[h]] += double(w * zk);
+        s.accd[hits.p[h]] += w * zk;
       }
     }
     const int64_t padded = (nh + kGeomLanes<T> - 1) / kGeomLanes<T> * kGeomLanes<T>;  // <= kHitCapacity<TS>
@@ -613,7 +658,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       const int64_t h0 = log->entry_start[e0 + k], nh = log->entry_start[e0 + k + 1] - h0;
       if (nh > TS * TS) {  // at most one hit per pixel
         s.bad_log = true;
-        close_group(k, s.log.arrays().offset(used), 0);
+        close_group(k, s.log.arrays().offset(used), 0, false);
         continue;
       }
       s.log.ensure(used + kHitCapacity<TS>, used);
@@ -634,7 +679,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
         hits.gauss[h] = gauss;
         hits.trans[h] = trans;
       }
-      close_group(k, hits, nh);
+      close_group(k, hits, nh, false);
     }
     s.kstart[g.size] = used;
   } else {
@@ -645,7 +690,12 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     for (; k < g.size && s.st.live > 0; ++k) {
       s.log.ensure(used + kHitCapacity<TS>, used);
       const HitArrays<T> hits = s.log.arrays().offset(used);
-      close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits));
+      if (expected_depth) {
+        const ExpectedDepthRows<T, TS> rows{true, s.accd.data(), g.z[k]};
+        close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits, rows), true);
+      } else {
+        close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits), false);
+      }
     }
     for (; k <= g.size; ++k) s.kstart[k] = used;  // Gaussians after the tile went opaque: no hits
     for (int64_t p = 0; p < TS * TS; ++p) s.ftrans[p] = s.st.final_trans(p);
@@ -673,7 +723,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
         const T alpha = T(1) - trans, denom = std::max(alpha, T(kExpectedDepthMinAlpha));
         const T g_ed = s.gdep[p];
         s.gdep[p] = g_ed / denom;
-        if (alpha >= T(kExpectedDepthMinAlpha)) s.va[p] += -g_ed * T(s.accd[p]) / (denom * denom);
+        if (alpha >= T(kExpectedDepthMinAlpha)) s.va[p] += -g_ed * s.accd[p] / (denom * denom);
       }
       double g_bg = 0;
       if (bg) {
@@ -723,16 +773,15 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       // colour gradient sum_p w_i g_p), then the geometry.
       wide_channel_terms<T>(hits.p, hits.gauss, hits.trans, nh, opk, v_out, s.pix.data(), Dout, D, ck, s.vcol.data(),
                             s.partial, s.gc.data());
-      if (depth)
-        for (int64_t h = 0; h < nh; ++h) {
-          const int64_t p = hits.p[h];
-          const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
-          s.gc[h] += s.gdep[p] * zk;
-          vz += w * s.gdep[p];
-        }
       for (int64_t h = nh; h < padded; ++h) s.gc[h] = T(0);
       const T* gc = s.gc.data();
-      geo = geometry([gc](int64_t h, auto) { return Lanes<T, kGeomLanes<T>>::load(gc + h); });
+      if (depth) {
+        WideDepthTerm<T> term{hits.p, gc, s.gdep.data(), zk};
+        geo = geometry(term);
+        vz = horizontal_sum<T, kGeomLanes<T>>(term.vz);
+      } else {
+        geo = geometry([gc](int64_t h, auto) { return Lanes<T, kGeomLanes<T>>::load(gc + h); });
+      }
     }
     v.vmx = geo.vmx; v.vmy = geo.vmy; v.vqa = geo.vqa; v.vqb = geo.vqb; v.vqc = geo.vqc; v.vo = geo.vo;
     v.vamx = geo.vamx; v.vamy = geo.vamy;
