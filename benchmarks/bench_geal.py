@@ -883,8 +883,12 @@ def main(argv=None) -> int:
                              "seed, and the tables report the mean with 95%% CIs over seeds (default: 0 1 2)")
     parser.add_argument("--objects", type=int, default=0,
                         help="geal-synth objects of the quickstart configuration (0: the config's own)")
-    parser.add_argument("--val-samples", type=int, default=16,
-                        help="validation samples scored per epoch for model selection (default 16; 0 = all)")
+    # 0: the configuration's own data.max_val_samples (the quickstart's is 0, its whole validation split), so the
+    # benchmark selects each model's epoch as `geal quickstart` does; a cap of 16 let noise pick the epoch at 152
+    # objects (benchmarks/results/quickstart_seeds_2026-12-25.md).
+    parser.add_argument("--val-samples", type=int, default=0,
+                        help="validation samples scored per epoch for model selection (default 0: the "
+                             "configuration's own setting, the quickstart's whole validation split; N > 0 caps it)")
     parser.add_argument("--max-steps", type=int, default=0,
                         help="cap on optimisation steps per epoch (0 = the whole training split)")
     parser.add_argument("--model-overrides", default="{}", metavar="JSON",
