@@ -153,7 +153,7 @@ struct BackwardScratch {
   std::vector<double> suffix;  // one more slot, kPadPixel<TS>, that stays 0
   // The expected depth's sum per pixel, w_i z_i added in T in blend order as the forward adds them
   // (it was a double sum: 3% of the GEAL batch's backward in a scalar loop after each blend); the
-  // replay's row sink (ExpectedDepthRows) updates whole row vectors of it.
+  // replay's row sink (a RowAccumulator of no channels) updates whole row vectors of it.
   std::vector<T, AlignedAllocator<T>> accd;
   // gdep and planar (small D: the tile's colour cotangents, [D, TS * TS + 1]) have the padding slot
   // too, 0; pix's padding slot is pixel 0 of the image (a valid row; a no-op hit has zero weight).
@@ -323,24 +323,6 @@ struct WideDepthTerm {
     const V gz = gather<T, kGeomLanes<T>>(gdep, p + h);
     vz += w * gz;
     return LT::load(gc + h) + gz * z;
-  }
-};
-
-// The backward's replay row sink for the expected depth: w_i z_i added to a planar row of per-pixel
-// sums ([TS * TS]) per row vector of the blend, as the forward's RowAccumulator adds its depth
-// channel (w is 0 in lanes without a hit, which leaves a sum as it is). The same adds in the same
-// order per pixel as the scalar loop of the log way (close_group), so both ways keep giving the
-// same bits (test_ops.py checks them against each other at 64 channels + ED).
-template <typename T, int TS>
-struct ExpectedDepthRows {
-  bool compact = true;  // the replay still wants the hits
-  T* accd;
-  T z;
-  template <typename V>
-  void row(int64_t ly, int64_t x, V w) const {
-    using L = Lanes<T, int(sizeof(V) / sizeof(T))>;
-    T* base = accd + ly * TS + x;
-    L::store(base, L::load(base) + w * z);
   }
 };
 
@@ -630,14 +612,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
   s.kstart.assign(g.size + 1, 0);
   s.knum.assign(g.size, 0);
   int64_t used = 0;
-  auto close_group = [&](int64_t k, const HitArrays<T>& hits, int64_t nh, bool depth_summed) {
-    if (expected_depth && !depth_summed) {
-      const T opk = g.op[k], zk = g.z[k];
-      for (int64_t h = 0; h < nh; ++h) {
-        const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
-        s.accd[hits.p[h]] += w * zk;
-      }
-    }
+  auto close_group = [&](int64_t k, const HitArrays<T>& hits, int64_t nh) {
     const int64_t padded = (nh + kGeomLanes<T> - 1) / kGeomLanes<T> * kGeomLanes<T>;  // <= kHitCapacity<TS>
     for (int64_t h = nh; h < padded; ++h) {
       hits.p[h] = kPadPixel<TS>;
@@ -658,7 +633,7 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
       const int64_t h0 = log->entry_start[e0 + k], nh = log->entry_start[e0 + k + 1] - h0;
       if (nh > TS * TS) {  // at most one hit per pixel
         s.bad_log = true;
-        close_group(k, s.log.arrays().offset(used), 0, false);
+        close_group(k, s.log.arrays().offset(used), 0);
         continue;
       }
       s.log.ensure(used + kHitCapacity<TS>, used);
@@ -679,7 +654,16 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
         hits.gauss[h] = gauss;
         hits.trans[h] = trans;
       }
-      close_group(k, hits, nh, false);
+      if (expected_depth) {
+        // The same adds in the same order per pixel as the replay's row sink below (w is 0 in its
+        // lanes without a hit), so both ways give the same bits (test_ops.py, 64 channels + ED).
+        const T zk = g.z[k];
+        for (int64_t h = 0; h < nh; ++h) {
+          const T w = hit_alpha(opk, hits.gauss[h]) * hits.trans[h];
+          s.accd[hits.p[h]] += w * zk;
+        }
+      }
+      close_group(k, hits, nh);
     }
     s.kstart[g.size] = used;
   } else {
@@ -690,11 +674,11 @@ void backward_tile(const RasterArgs<T>& a, const GaussianExtents<T>* ext, const 
     for (; k < g.size && s.st.live > 0; ++k) {
       s.log.ensure(used + kHitCapacity<TS>, used);
       const HitArrays<T> hits = s.log.arrays().offset(used);
-      if (expected_depth) {
-        const ExpectedDepthRows<T, TS> rows{true, s.accd.data(), g.z[k]};
-        close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits, rows), true);
+      if (expected_depth) {  // the depth sums by row vectors: no channels, depth z_k
+        const RowAccumulator<T, TS, 0> rows{true, s.accd.data(), nullptr, g.z[k], true, 0};
+        close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits, rows));
       } else {
-        close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits), false);
+        close_group(k, hits, blend_gaussian<T, TS>(g, k, px0, py0, s.st, hits));
       }
     }
     for (; k <= g.size; ++k) s.kstart[k] = used;  // Gaussians after the tile went opaque: no hits

@@ -47,27 +47,6 @@ inline void topk_insert(T* kw, int32_t* kid, int32_t& count, int64_t K, T w, int
 // list has two whole vectors and no tail.
 constexpr int64_t kRowModeMaxChannels = GEAL_SPLAT_ISA_LEVEL == 3 ? 31 : GEAL_SPLAT_ISA_LEVEL == 2 ? 24 : 14;
 
-// Without top-K and with few channels, the weighted channels of a row's lanes go straight into a
-// planar tile accumulator ([D + depth, TS * TS]), a few vector FMAs per row, instead of one update
-// per hit from the hit list. kD > 0 fixes D at compile time; kD = 0 reads it from `D`.
-template <typename T, int TS, int kD>
-struct RowAccumulator {
-  bool compact;       // hits still wanted (the hit log)
-  T* acc;             // [D (+ 1 with depth), TS * TS]
-  const T* c;         // the Gaussian's colour row
-  T z;                // its depth
-  bool depth;
-  int64_t D = kD;     // the channel count (only read when kD == 0)
-  template <typename V>
-  void row(int64_t ly, int64_t x, V w) const {
-    using L = Lanes<T, int(sizeof(V) / sizeof(T))>;  // the blend's lanes for this box
-    T* base = acc + ly * TS + x;
-    const int64_t nd = kD > 0 ? kD : D;
-    for (int64_t d = 0; d < nd; ++d) L::store(base + d * TS * TS, L::load(base + d * TS * TS) + w * c[d]);
-    if (depth) L::store(base + nd * TS * TS, L::load(base + nd * TS * TS) + w * z);
-  }
-};
-
 // Writes a row-mode tile (planar accumulator [D (+ depth), TS * TS], see RowAccumulator) to the
 // interleaved outputs: a channel loop (compile-time for kD > 0) over each image row's contiguous
 // pixels, and the background and depth tests hoisted out of it (the per-pixel loop over a run-time D

@@ -78,13 +78,35 @@ template <int TS>
 constexpr int64_t kHitCapacity = TS * TS + 64;
 
 // What blend_gaussian does with a row's weights besides compacting its hits: nothing (the backward's
-// replay, and a forward that consumes hit lists). Its own sink type per use (see the forward's
-// RowAccumulator): `compact` says whether the hits are still compacted, and row(ly, x, w) gets the
+// replay, and a forward that consumes hit lists). Its own sink type per use (see RowAccumulator
+// below): `compact` says whether the hits are still compacted, and row(ly, x, w) gets the
 // weights w = alpha T of row ly's lanes x .. x + W - 1 (0 where no hit).
 struct NoRowSink {
   bool compact = true;
   template <typename V>
   void row(int64_t, int64_t, V) const {}
+};
+
+// Adds a row's weighted channels (and depth) to a planar tile accumulator ([D + depth, TS * TS]), a
+// few vector FMAs per row instead of one update per hit from the hit list: the forward's row mode
+// (without top-K and with few channels, rasterize_forward_cpu.h), and with D = 0 and depth the
+// backward replay's expected-depth sums. kD > 0 fixes D at compile time; kD = 0 reads it from `D`.
+template <typename T, int TS, int kD>
+struct RowAccumulator {
+  bool compact;       // hits still wanted (the hit log)
+  T* acc;             // [D (+ 1 with depth), TS * TS]
+  const T* c;         // the Gaussian's colour row
+  T z;                // its depth
+  bool depth;
+  int64_t D = kD;     // the channel count (only read when kD == 0)
+  template <typename V>
+  void row(int64_t ly, int64_t x, V w) const {
+    using L = Lanes<T, int(sizeof(V) / sizeof(T))>;  // the blend's lanes for this box
+    T* base = acc + ly * TS + x;
+    const int64_t nd = kD > 0 ? kD : D;
+    for (int64_t d = 0; d < nd; ++d) L::store(base + d * TS * TS, L::load(base + d * TS * TS) + w * c[d]);
+    if (depth) L::store(base + nd * TS * TS, L::load(base + nd * TS * TS) + w * z);
+  }
 };
 
 // Blends Gaussian k of the tile list into the tile state; writes its hits (at most TS * TS; the
