@@ -728,7 +728,10 @@ def plot_accuracy(accuracy: dict, path: str) -> None:
                 offset = (per * c + v - (per * len(configs) - 1) / 2) * width
                 bars = axis.bar(x + offset, values, width, yerr=errors if errors.any() else None, capsize=3,
                                 label=f"{variant} ({name})",
-                                color=plt.cm.tab20(2 * v + (1 if c else 0)), error_kw={"elinewidth": 1})
+                                # A variant keeps its colour in every plot (never a baseline's line colour);
+                                # a second configuration draws it lighter.
+                                color=VARIANT_COLOURS.get(variant, "tab:gray"), alpha=0.55 if c else 1.0,
+                                error_kw={"elinewidth": 1})
                 axis.bar_label(bars, fmt="%.0f", fontsize=7, label_type="center")
                 top = max(top, max(values[i] + errors[1][i] for i in range(len(splits))))
             # Baselines: a line across this configuration's bars in each split group.
