@@ -729,8 +729,8 @@ def plot_accuracy(accuracy: dict, path: str) -> None:
                 bars = axis.bar(x + offset, values, width, yerr=errors if errors.any() else None, capsize=3,
                                 label=f"{variant} ({name})",
                                 # A variant keeps its colour in every plot (never a baseline's line colour);
-                                # a second configuration draws it lighter.
-                                color=VARIANT_COLOURS.get(variant, "tab:gray"), alpha=0.55 if c else 1.0,
+                                # a second configuration draws it lighter. `variants` come from VARIANT_ORDER.
+                                color=VARIANT_COLOURS[variant], alpha=0.55 if c else 1.0,
                                 error_kw={"elinewidth": 1})
                 axis.bar_label(bars, fmt="%.0f", fontsize=7, label_type="center")
                 top = max(top, max(values[i] + errors[1][i] for i in range(len(splits))))

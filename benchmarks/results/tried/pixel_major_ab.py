@@ -10,12 +10,12 @@ build in place (`python setup.py build_ext --inplace`) and run from elsewhere wi
 `python pixel_major_ab.py baseline,avx2,avx512 20` times the GEAL batch (bench_isa_floors' scene "a"), one
 thread, both forwards per path and round with the order alternated, and prints old/new per round.
 """
-import os, sys, statistics, time
+import os, sys, statistics
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 import torch
 torch.set_num_threads(1)
 import geal_splat
-from bench_isa_floors import build_scene, SCENES, Case
+from bench_isa_floors import build_scene, SCENES, Case, cpu_time
 
 paths = sys.argv[1].split(",")
 rounds = int(sys.argv[2])
@@ -24,10 +24,7 @@ if rounds < 2:
 spec = {k: (s, m) for k, _l, s, m, _f in SCENES}["a"]
 case = Case(build_scene(spec[0]), spec[1])
 def t(fn, n=3):
-    v = []
-    for _ in range(n):
-        a = time.thread_time(); fn(); v.append(time.thread_time() - a)
-    return statistics.median(v)
+    return statistics.median([cpu_time(fn) for _ in range(n)])
 res = {(p, op, pm): [] for p in paths for op in ("fwd", "fwdbwd") for pm in "01"}
 for p in paths:  # warm-up
     geal_splat.set_isa(p)
